@@ -1,0 +1,172 @@
+"""Output: XDMF time series of mesh fields and CSV time histories.
+
+Nothing here runs unless a writer is created: a scene that asks for no output does no I/O.
+"""
+
+import csv
+import logging
+import os
+
+import numpy as np
+from mpi4py import MPI
+
+import dolfinx
+import dolfinx.fem
+import dolfinx.io
+
+from dolfinx_sph import _compat
+
+logger = logging.getLogger(__name__)
+
+#: Mesh fields the XDMF writer knows.
+MESH_FIELDS = ("displacement", "velocity", "stress", "pressure", "von_mises",
+               "plastic_strain", "damage", "density")
+
+
+class XDMFOutput:
+    """XDMF time series of an ExplicitSolid's fields on its reference mesh.
+
+    The mesh is written once in its reference configuration; the displacement field
+    carries the motion (use ParaView's "Warp By Vector" to see the deformed body).
+
+    Args:
+        solid: The ExplicitSolid to write.
+        path: Output file name (".xdmf"); its folder is created.
+        fields: Names from :data:`MESH_FIELDS`.
+    """
+
+    def __init__(self, solid, path, *, fields=("displacement", "velocity", "stress",
+                                               "plastic_strain", "damage")):
+        unknown = [f for f in fields if f not in MESH_FIELDS]
+        if unknown:
+            raise ValueError(f"unknown output fields {unknown}: choose from {MESH_FIELDS}")
+        self.solid = solid
+        self.fields = tuple(fields)
+        if solid.comm.rank == 0:
+            os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        solid.comm.barrier()
+        self._file = dolfinx.io.XDMFFile(solid.comm, path, "w")
+        geometry = solid.mesh.geometry.x
+        current = geometry[solid._geometry_node, :solid.gdim].copy()
+        geometry[solid._geometry_node, :solid.gdim] = solid.X0
+        self._file.write_mesh(solid.mesh)
+        geometry[solid._geometry_node, :solid.gdim] = current
+        g = solid.gdim
+        self._cell_functions = {}
+        for name in self.fields:
+            if name in ("displacement", "velocity"):
+                continue
+            shape = (g, g) if name == "stress" else ()
+            fn = dolfinx.fem.Function(_compat.dg0_space(solid.mesh, shape), name=name)
+            dofs = _compat.cell_dofs(fn.function_space)[:solid.num_cells, 0]
+            self._cell_functions[name] = (fn, dofs)
+
+    def _cell_values(self, name):
+        st = self.solid.state
+        g = self.solid.gdim
+        if name == "stress":
+            return self.solid.cauchy_stress()[:, :g, :g].reshape(-1, g * g)
+        if name == "pressure":
+            return st.p
+        if name == "von_mises":
+            return np.sqrt(1.5 * np.einsum("cij,cij->c", st.S, st.S))
+        if name == "plastic_strain":
+            return st.eps_p
+        if name == "damage":
+            return st.damage
+        return st.rho
+
+    def write(self, t):
+        """Write every requested field at time t."""
+        for name in self.fields:
+            if name == "displacement":
+                self._file.write_function(self.solid.displacement, t)
+            elif name == "velocity":
+                self._file.write_function(self.solid.velocity, t)
+            else:
+                fn, dofs = self._cell_functions[name]
+                values = self._cell_values(name)
+                width = values.size // max(len(dofs), 1) if len(dofs) else 1
+                fn.x.array.reshape(-1, width)[dofs] = values.reshape(len(dofs), width)
+                _compat.scatter_forward(fn)
+                self._file.write_function(fn, t)
+
+    def close(self):
+        """Close the file."""
+        self._file.close()
+
+
+class CSVHistory:
+    """Time history written by rank 0, one row per call, flushed so a crash keeps the rows.
+
+    Args:
+        path: CSV file name; its folder is created.
+        columns: Column names (the first is usually "time").
+        comm: Communicator; only its rank 0 writes.
+    """
+
+    def __init__(self, path, columns, *, comm=MPI.COMM_WORLD):
+        self.columns = tuple(columns)
+        self.comm = comm
+        self._file = None
+        if comm.rank == 0:
+            os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+            self._file = open(path, "w", newline="")
+            self._writer = csv.writer(self._file)
+            self._writer.writerow(self.columns)
+
+    def write(self, row):
+        """Append one row (a mapping from column name to value, or a sequence)."""
+        values = [row[c] for c in self.columns] if isinstance(row, dict) else list(row)
+        if len(values) != len(self.columns):
+            raise ValueError(f"row has {len(values)} values for {len(self.columns)} columns")
+        if self._file is not None:
+            self._writer.writerow([f"{float(v):.10e}" for v in values])
+            self._file.flush()
+
+    def close(self):
+        """Close the file."""
+        if self._file is not None:
+            self._file.close()
+
+
+class CellProbe:
+    """Cell-averaged quantity of the cells whose centroids lie within a radius of a point.
+
+    Args:
+        solid: The ExplicitSolid to probe.
+        point: Probe position in the reference configuration, m.
+        radius: Cells with reference centroids closer than this are averaged (volume
+            weighted); default: the nearest cell only.
+    """
+
+    def __init__(self, solid, point, *, radius=None):
+        self.solid = solid
+        centroids = solid.X0[solid.cells].mean(axis=1)
+        point = np.asarray(point, dtype=np.float64)[:solid.gdim]
+        distance = np.linalg.norm(centroids - point, axis=1)
+        if radius is None:
+            nearest = distance.min() if distance.size else np.inf
+            best = solid.comm.allreduce(nearest, op=MPI.MIN)
+            self.cells = np.flatnonzero(distance == best)[:1] if nearest == best else \
+                np.zeros(0, dtype=np.int64)
+            if solid.comm.allreduce(len(self.cells), op=MPI.SUM) > 1:
+                # Equidistant cells on several ranks: keep the lowest rank's.
+                owner = solid.comm.allreduce(solid.comm.rank if len(self.cells) else
+                                             solid.comm.size, op=MPI.MIN)
+                if solid.comm.rank != owner:
+                    self.cells = np.zeros(0, dtype=np.int64)
+        else:
+            self.cells = np.flatnonzero(distance < radius)
+        if solid.comm.allreduce(len(self.cells), op=MPI.SUM) == 0:
+            raise ValueError(f"no cell centroid within radius {radius} of {point.tolist()}: "
+                             "increase the radius or move the probe into the mesh")
+
+    def stress(self, i=0, j=0):
+        """Volume-averaged Cauchy stress component sigma_ij over the probe's cells, Pa."""
+        sigma = self.solid.cauchy_stress()[self.cells, i, j]
+        vol = self.solid.volume[self.cells]
+        local = np.array([np.sum(sigma * vol), np.sum(vol)])
+        total = np.empty(2)
+        self.solid.comm.Allreduce(local, total, op=MPI.SUM)
+        return total[0] / total[1]

@@ -1,0 +1,339 @@
+"""Verification of the explicit FE solid (serial and under mpirun)."""
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+
+import dolfinx.mesh
+
+from dolfinx_sph import ExplicitSolid, Simulation, tag_boundary_facets
+from dolfinx_sph.fe import kernels
+from dolfinx_sph.materials import J2, LinearEOS, Material, elastic
+
+RHO, E, NU = 2700.0, 70e9, 0.33  # aluminium, verification.md section 2
+K = E / (3 * (1 - 2 * NU))
+G = E / (2 * (1 + NU))
+C_P = np.sqrt((K + 4 * G / 3) / RHO)
+
+CELLS_2D = [dolfinx.mesh.CellType.triangle, dolfinx.mesh.CellType.quadrilateral]
+CELLS_3D = [dolfinx.mesh.CellType.tetrahedron, dolfinx.mesh.CellType.hexahedron]
+
+
+def bar_mesh(comm, cell, length, n, width=None, nw=1):
+    """Bar along x: 2-D (n x nw) or 3-D (n x nw x nw) cells, lateral size width."""
+    width = length / n * nw if width is None else width
+    if cell in CELLS_2D:
+        return dolfinx.mesh.create_rectangle(comm, [[0, 0], [length, width]], [n, nw], cell)
+    return dolfinx.mesh.create_box(comm, [[0, 0, 0], [length, width, width]], [n, nw, nw], cell)
+
+
+def confined_bar(comm, cell, length, n, *, bulk_viscosity=(0.0, 0.06), nw=1):
+    """Bar with rollers on its lateral faces (uniaxial strain) and tags 1 (x=0), 2 (x=L)."""
+    mesh = bar_mesh(comm, cell, length, n, nw=nw)
+    gdim = mesh.geometry.dim
+    top = mesh.geometry.x[:, 1].max()
+    top = comm.allreduce(top, op=MPI.MAX)
+    # Markers test each facet vertex, so each lateral face gets its own tag.
+    markers = {3: lambda x: np.isclose(x[1], 0.0), 4: lambda x: np.isclose(x[1], top)}
+    if gdim == 3:
+        markers.update({5: lambda x: np.isclose(x[2], 0.0), 6: lambda x: np.isclose(x[2], top)})
+    markers.update({1: lambda x: np.isclose(x[0], 0.0), 2: lambda x: np.isclose(x[0], length)})
+    tags = tag_boundary_facets(mesh, markers)
+    solid = ExplicitSolid(mesh, elastic(RHO, E, NU), bulk_viscosity=bulk_viscosity)
+    solid.fix(tags, (3, 4), components=(1,))
+    if gdim == 3:
+        solid.fix(tags, (5, 6), components=(2,))
+    return solid, tags
+
+
+def gather_cells(solid, values):
+    """Reference centroids (x) and values of all owned cells on all ranks."""
+    x = solid.X0[solid.cells].mean(axis=1)[:, 0]
+    xs = np.concatenate(solid.comm.allgather(x))
+    vs = np.concatenate(solid.comm.allgather(values))
+    order = np.argsort(xs, kind="stable")
+    return xs[order], vs[order]
+
+
+@pytest.mark.parametrize("cell", CELLS_2D + [dolfinx.mesh.CellType.hexahedron])
+def test_wave_plateau_and_arrival(cell):
+    """A confined bar hitting a rigid wall: plateau rho c_p v, front at c_p t."""
+    length, n, v0 = 0.1, 100 if cell in CELLS_2D else 60, 10.0
+    solid, tags = confined_bar(MPI.COMM_WORLD, cell, length, n)
+    solid.set_initial_velocity(np.r_[-v0, np.zeros(solid.gdim - 1)])
+    solid.fix(tags, 1, components=(0,))
+    sim = Simulation(solid=solid, cfl=0.9)
+    expected = -RHO * C_P * v0
+    history = []
+
+    def record(s):
+        x, sxx = gather_cells(s.solid, s.solid.cauchy_stress()[:, 0, 0])
+        history.append((s.t, sxx[np.argmin(np.abs(x - length / 2))]))
+
+    t_front = 0.8 * length / C_P
+    sim.run(t_front, callback=record)
+    x, sxx = gather_cells(solid, solid.cauchy_stress()[:, 0, 0])
+    # Front: last cell (from the wall) whose stress exceeds half the plateau.
+    front = x[np.flatnonzero(sxx < 0.5 * expected).max()]
+    dx = length / n
+    assert abs(front - C_P * solid.t) < 2 * dx, (front, C_P * solid.t)
+    sim.run(1.4 * length / C_P, callback=record)
+    h = np.array(history)
+    window = (h[:, 0] > 0.7 * length / C_P) & (h[:, 0] < 1.35 * length / C_P)
+    plateau = h[window, 1].mean()
+    assert abs(plateau / expected - 1) < 0.02, plateau / expected
+
+
+def free_mode_solid(comm, cell, n, *, bulk_viscosity=(0.0, 0.0), v0=1.0, length=0.1):
+    """Free-free confined bar vibrating in its first mode v = v0 cos(pi x / L)."""
+    solid, _ = confined_bar(comm, cell, length, n, bulk_viscosity=bulk_viscosity)
+
+    def mode(x):
+        values = np.zeros((solid.gdim, x.shape[1]))
+        values[0] = v0 * np.cos(np.pi * x[0] / length)
+        return values
+
+    solid.set_initial_velocity(mode)
+    return solid
+
+
+@pytest.mark.parametrize("cell", CELLS_2D + CELLS_3D)
+def test_energy_conserved_over_ten_periods(cell):
+    """Free elastic vibration at CFL 0.5: total energy within 0.5 % over 10 periods."""
+    length = 0.1
+    solid = free_mode_solid(MPI.COMM_WORLD, cell, 20, bulk_viscosity=(1.5, 0.06), length=length)
+    n = solid.num_owned_nodes
+    e0 = solid.comm.allreduce(0.5 * float(np.sum(solid.mass[:n, None] * solid.v[:n] ** 2)),
+                              op=MPI.SUM)
+    sim = Simulation(solid=solid, cfl=0.5)
+    worst = [0.0]
+
+    def check(s):
+        _, error = s.solid.total_energy_error(e0)
+        worst[0] = max(worst[0], abs(error))
+
+    sim.run(10 * 2 * length / C_P, callback=check)
+    assert worst[0] < 5e-3, worst[0]
+    # The energy must still be in the vibration, not lost to the bulk viscosity.
+    assert solid.energy["kinetic"] + solid.energy["internal"] > 0.9 * e0
+
+
+def test_time_convergence_second_order():
+    """Displacement error at fixed mesh falls as dt^2."""
+    length, n = 0.1, 10
+    period = 2 * length / C_P
+    t_end = 0.3 * period
+    probe = MPI.COMM_WORLD
+
+    def displacement(steps):
+        solid = free_mode_solid(probe, dolfinx.mesh.CellType.quadrilateral, n, length=length)
+        dt = t_end / steps
+        for _ in range(steps):
+            solid.step(dt)
+        u = solid.displacement.x.array.reshape(-1, solid.gdim)[:solid.num_owned_nodes, 0]
+        X = solid.X0[:solid.num_owned_nodes, 0]
+        xs = np.concatenate(probe.allgather(X))
+        us = np.concatenate(probe.allgather(u))
+        return us[np.lexsort((np.concatenate(probe.allgather(
+            solid.X0[:solid.num_owned_nodes, 1])), xs))]
+
+    base = 40  # about 0.5 of the critical step
+    reference = displacement(base * 16)
+    errors = [np.abs(displacement(base * k) - reference).max() for k in (1, 2, 4)]
+    orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    assert np.all((orders > 1.8) & (orders < 2.3)), orders
+
+
+@pytest.mark.parametrize("cell", [dolfinx.mesh.CellType.quadrilateral,
+                                  dolfinx.mesh.CellType.hexahedron])
+def test_uniaxial_strain_elastic_plastic_path(cell):
+    """One cell squeezed in uniaxial strain follows -K mu + S_yy(eps) with J2 yield."""
+    comm = MPI.COMM_SELF
+    Y0 = 300e6
+    mat = Material("J2 aluminium", RHO, LinearEOS(K=K), J2(G=G, Y0=Y0, H=0.0))
+    side = 1e-3
+    if cell == dolfinx.mesh.CellType.quadrilateral:
+        mesh = dolfinx.mesh.create_rectangle(comm, [[0, 0], [side, side]], [1, 1], cell)
+    else:
+        mesh = dolfinx.mesh.create_box(comm, [[0, 0, 0], [side] * 3], [1, 1, 1], cell)
+    tags = tag_boundary_facets(mesh, {3: lambda x: np.isclose(x[0], 0.0),
+                                      4: lambda x: np.isclose(x[0], side),
+                                      1: lambda x: np.isclose(x[1], 0.0),
+                                      2: lambda x: np.isclose(x[1], side)})
+    solid = ExplicitSolid(mesh, mat, bulk_viscosity=(0.0, 0.0))
+    rate = 100.0  # 1/s: quasi-static for a 1 mm cell
+    solid.fix(tags, 1, components=(1,))
+    solid.fix(tags, 2, components=(1,), velocity=-rate * side)
+    solid.fix(tags, (3, 4), components=(0,))
+    if solid.gdim == 3:
+        tags3 = tag_boundary_facets(mesh, {5: lambda x: np.isclose(x[2], 0),
+                                           6: lambda x: np.isclose(x[2], side)})
+        solid.fix(tags3, (5, 6), components=(2,))
+    steps, total_strain = 400, 0.02
+    dt = total_strain / rate / steps
+    errors = []
+    for _ in range(steps):
+        solid.step(dt)
+        height = side - rate * side * solid.t
+        eps_log = np.log(height / side)
+        mu = side / height - 1.0
+        s_yy = (4.0 / 3.0) * G * eps_log if 2 * G * abs(eps_log) < Y0 else -2.0 / 3.0 * Y0
+        analytic = -K * mu + s_yy
+        errors.append(abs(solid.cauchy_stress()[0, 1, 1] - analytic) / abs(analytic))
+    assert max(errors[steps // 10:]) < 0.01, max(errors)
+    assert solid.state.eps_p[0] > 0.0
+
+
+@pytest.mark.parametrize("cell", CELLS_2D + CELLS_3D)
+def test_numba_force_matches_ufl_assembly(cell):
+    """The fast internal force equals DOLFINx's assembly of inner(sigma, grad w) dx."""
+    mesh = bar_mesh(MPI.COMM_WORLD, cell, 1e-2, 6, nw=3)
+    solid = ExplicitSolid(mesh, elastic(RHO, E, NU), backend="ufl", hourglass=0.0)
+    rng = np.random.default_rng(7 + MPI.COMM_WORLD.rank)
+    # Distort the geometry smoothly (same on every rank) and load the cells randomly.
+    solid.x += 1e-4 * np.sin(solid.x[:, ::-1] * 300.0)
+    solid.mesh.geometry.x[solid._geometry_node, :solid.gdim] = solid.x
+    sym = rng.normal(size=(solid.num_cells, 3, 3))
+    solid.state.S[:] = 1e8 * (sym + sym.transpose(0, 2, 1))
+    solid.compute_internal_force()
+    ufl_force = solid.f_int[:solid.num_owned_nodes].copy()
+    fast = np.zeros_like(solid.f_int)
+    kernels.internal_force(solid.x, solid.cells, solid._dN, solid._weight,
+                           solid.cauchy_stress(), fast)
+    solid.f_int[:] = fast
+    from dolfinx_sph import _compat
+    _compat.scatter_reverse_add(solid._force)
+    diff = MPI.COMM_WORLD.allreduce(np.abs(solid.f_int[:solid.num_owned_nodes] - ufl_force).max(),
+                                    op=MPI.MAX)
+    scale = MPI.COMM_WORLD.allreduce(np.abs(ufl_force).max(), op=MPI.MAX)
+    assert diff <= 1e-12 * scale, diff / scale
+
+
+@pytest.mark.parametrize("cell", [dolfinx.mesh.CellType.quadrilateral,
+                                  dolfinx.mesh.CellType.hexahedron])
+def test_hourglass_mode_does_not_grow(cell):
+    """A pure hourglass velocity field on a free block decays under the viscous control."""
+    n = 6
+    mesh = bar_mesh(MPI.COMM_WORLD, cell, 1e-2, n, nw=n)
+    solid = ExplicitSolid(mesh, elastic(RHO, E, NU), bulk_viscosity=(0.0, 0.0))
+    h = 1e-2 / n
+    idx = np.rint(solid.x / h).astype(np.int64)
+    checker = (-1.0) ** idx.sum(axis=1)
+    solid.v[:, 0] = checker
+    kinetic0 = 0.5 * solid.comm.allreduce(
+        float(np.sum(solid.mass[:solid.num_owned_nodes])), op=MPI.SUM)
+    sim = Simulation(solid=solid, cfl=0.5)
+    energies = []
+    sim.run(50 * h / C_P, callback=lambda s: energies.append(s.solid.energy["kinetic"]))
+    energies = np.array(energies)
+    assert energies.max() <= kinetic0 * (1 + 1e-9)
+    assert energies[-1] < 0.05 * kinetic0, energies[-1] / kinetic0
+    # Where the kinetic energy went: dissipated by the hourglass control, accounted.
+    balance = solid.energy["kinetic"] + solid.energy["internal"] + solid.energy["hourglass"]
+    assert abs(balance / kinetic0 - 1) < 0.02
+
+
+def impact_run(comm, steps):
+    """A confined bar hits a wall: global figures after a fixed number of steps."""
+    solid, tags = confined_bar(comm, dolfinx.mesh.CellType.quadrilateral, 0.05, 24,
+                               bulk_viscosity=(1.5, 0.06), nw=3)
+    solid.set_initial_velocity(np.array([-50.0, 0.0]))
+    solid.fix(tags, 1, components=(0,))
+    dt = 0.5 * 0.05 / 24 / C_P
+    for _ in range(steps):
+        solid.step(dt)
+    n = solid.num_owned_nodes
+    v2 = comm.allreduce(float(np.sum(solid.v[:n] ** 2)), op=MPI.SUM)
+    u1 = comm.allreduce(float(np.sum(np.abs(solid.x[:n] - solid.X0[:n]))), op=MPI.SUM)
+    smax = comm.allreduce(float(np.abs(solid.cauchy_stress()).max()), op=MPI.MAX)
+    e = solid.energy
+    return np.array([v2, u1, smax, e["kinetic"], e["internal"], e["hourglass"]])
+
+
+def test_partition_independent_results():
+    """The same 100 steps on all ranks and on one rank agree to 1e-10 relative."""
+    distributed = impact_run(MPI.COMM_WORLD, 100)
+    serial = impact_run(MPI.COMM_SELF, 100)
+    assert np.allclose(distributed, serial, rtol=1e-10, atol=0.0), (distributed - serial) / serial
+
+
+def test_checkpoint_restart_reproduces_run(tmp_path_factory):
+    """A run stopped at a checkpoint and resumed in a new scene matches an uninterrupted one."""
+    folder = MPI.COMM_WORLD.bcast(str(tmp_path_factory.mktemp("ckpt")), root=0)
+
+    def make():
+        solid, tags = confined_bar(MPI.COMM_WORLD, dolfinx.mesh.CellType.triangle, 0.05, 20,
+                                   bulk_viscosity=(1.5, 0.06))
+        solid.set_initial_velocity(np.array([-20.0, 0.0]))
+        solid.fix(tags, 1, components=(0,))
+        return Simulation(solid=solid, cfl=0.8)
+
+    straight = make()
+    t_end = 0.6 * 0.05 / C_P
+    straight.run(0.5 * t_end)
+    straight.run(t_end)
+    first = make()
+    first.run(0.5 * t_end, checkpoint=folder)
+    resumed = make()
+    resumed.load_checkpoint(folder)
+    resumed.run(t_end)
+    assert resumed.step_count == straight.step_count
+    assert np.allclose(resumed.solid.x, straight.solid.x, rtol=0, atol=1e-15)
+    assert np.allclose(resumed.solid.state.S, straight.solid.state.S, rtol=1e-12, atol=1e-3)
+
+
+# -- bad input ---------------------------------------------------------------------------
+
+def small_mesh(cell=dolfinx.mesh.CellType.quadrilateral):
+    return dolfinx.mesh.create_rectangle(MPI.COMM_WORLD, [[0, 0], [1e-2, 1e-2]], [4, 4], cell)
+
+
+def test_unknown_facet_tag_is_reported():
+    mesh = small_mesh()
+    tags = tag_boundary_facets(mesh, {1: lambda x: np.isclose(x[0], 0.0)})
+    solid = ExplicitSolid(mesh, elastic(RHO, E, NU))
+    with pytest.raises(ValueError, match=r"facet tag 7 marks no facet \(tags present: \[1\]\)"):
+        solid.fix(tags, 7)
+
+
+def test_non_positive_density_is_reported():
+    with pytest.raises(ValueError, match="rho0 must be > 0"):
+        elastic(-1.0, E, NU)
+
+
+def test_cell_without_material_is_reported():
+    mesh = small_mesh()
+    tdim = mesh.topology.dim
+    num_cells = mesh.topology.index_map(tdim).size_local
+    centroids = dolfinx.mesh.compute_midpoints(mesh, tdim, np.arange(num_cells, dtype=np.int32))
+    left = np.flatnonzero(centroids[:, 0] < 5e-3).astype(np.int32)
+    cell_tags = dolfinx.mesh.meshtags(mesh, tdim, left, np.full(len(left), 1, dtype=np.int32))
+    with pytest.raises(ValueError, match=r"cells have no material: give every cell a tag"):
+        ExplicitSolid(mesh, {1: elastic(RHO, E, NU)}, cell_tags=cell_tags)
+
+
+@pytest.mark.parametrize("cfl", [1.0, 1.5, 0.0])
+def test_cfl_outside_stable_range_is_reported(cfl):
+    solid = ExplicitSolid(small_mesh(), elastic(RHO, E, NU))
+    with pytest.raises(ValueError, match=r"cfl must be in \(0, 1\)"):
+        Simulation(solid=solid, cfl=cfl)
+
+
+@pytest.mark.parametrize("cell", [dolfinx.mesh.CellType.quadrilateral,
+                                  dolfinx.mesh.CellType.triangle])
+def test_inverted_cells_are_reported(cell):
+    mesh = small_mesh(cell)
+    x = mesh.geometry.x
+    # Push the interior node at (5 mm, 5 mm) through its neighbour at (7.5 mm, 5 mm).
+    centre = np.isclose(x[:, 0], 5e-3) & np.isclose(x[:, 1], 5e-3)
+    x[centre, 0] = 9e-3
+    with pytest.raises(ValueError, match="inverted or degenerate cells"):
+        ExplicitSolid(mesh, elastic(RHO, E, NU))
+
+
+def test_inversion_during_run_stops_with_step():
+    solid = ExplicitSolid(small_mesh(), elastic(RHO, E, NU), bulk_viscosity=(0.0, 0.0))
+    solid.v[:, 0] = np.where(solid.x[:, 0] < 5e-3, 5e4, -5e4)  # absurd crushing speed
+    sim = Simulation(solid=solid, cfl=0.9)
+    with pytest.raises(FloatingPointError, match=r"cells inverted at step \d+"):
+        sim.run(1e-5)
