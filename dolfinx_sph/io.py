@@ -52,6 +52,7 @@ class XDMFOutput:
         self._file.write_mesh(solid.mesh)
         geometry[solid._geometry_node, :solid.gdim] = current
         g = solid.gdim
+        self._last_time = None
         self._cell_functions = {}
         for name in self.fields:
             if name in ("displacement", "velocity"):
@@ -77,7 +78,11 @@ class XDMFOutput:
         return st.rho
 
     def write(self, t):
-        """Write every requested field at time t."""
+        """Write every requested field at time t (a second call at the same t is ignored)."""
+        if t == self._last_time:
+            return
+        self._last_time = t
+        self.solid.sync_geometry()
         for name in self.fields:
             if name == "displacement":
                 self._file.write_function(self.solid.displacement, t)

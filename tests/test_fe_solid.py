@@ -84,6 +84,29 @@ def test_wave_plateau_and_arrival(cell):
     assert abs(plateau / expected - 1) < 0.02, plateau / expected
 
 
+def test_rigid_wall_contact_time_and_rebound():
+    """Bar on a rigid wall: contact lasts 2 L / c_p and the bar rebounds at v0."""
+    length, n, v0 = 0.1, 80, 10.0
+    solid, tags = confined_bar(MPI.COMM_WORLD, dolfinx.mesh.CellType.quadrilateral, length, n)
+    solid.set_initial_velocity(np.array([-v0, 0.0]))
+    solid.add_rigid_wall(tags, 1, point=(0.0, 0.0), normal=(1.0, 0.0))
+    owned = slice(0, solid.num_owned_nodes)
+    mass = solid.comm.allreduce(float(np.sum(solid.mass[owned])), op=MPI.SUM)
+    history = []
+
+    def record(s):
+        momentum = s.comm.allreduce(float(np.sum(solid.mass[owned] * solid.v[owned, 0])),
+                                    op=MPI.SUM)
+        history.append((s.t, momentum / mass))
+
+    Simulation(solid=solid, cfl=0.9).run(2.5 * length / C_P, callback=record)
+    h = np.array(history)
+    # Contact ends when the mean velocity stops changing (the wall force vanishes).
+    released = h[np.flatnonzero(h[:, 1] < 0.99 * h[-1, 1]).max() + 1, 0]
+    assert abs(released / (2 * length / C_P) - 1) < 0.03, released / (2 * length / C_P)
+    assert abs(h[-1, 1] / v0 - 1) < 0.03, h[-1, 1] / v0
+
+
 def free_mode_solid(comm, cell, n, *, bulk_viscosity=(0.0, 0.0), v0=1.0, length=0.1):
     """Free-free confined bar vibrating in its first mode v = v0 cos(pi x / L)."""
     solid, _ = confined_bar(comm, cell, length, n, bulk_viscosity=bulk_viscosity)
@@ -130,6 +153,7 @@ def test_time_convergence_second_order():
         dt = t_end / steps
         for _ in range(steps):
             solid.step(dt)
+        solid.sync_geometry()
         u = solid.displacement.x.array.reshape(-1, solid.gdim)[:solid.num_owned_nodes, 0]
         X = solid.X0[:solid.num_owned_nodes, 0]
         xs = np.concatenate(probe.allgather(X))
@@ -198,8 +222,9 @@ def test_numba_force_matches_ufl_assembly(cell):
     solid.compute_internal_force()
     ufl_force = solid.f_int[:solid.num_owned_nodes].copy()
     fast = np.zeros_like(solid.f_int)
-    kernels.internal_force(solid.x, solid.cells, solid._dN, solid._weight,
-                           solid.cauchy_stress(), fast)
+    kernels.internal_force(solid.x, solid.v, solid.cells, solid._dN, solid._weight,
+                           solid.state.S, solid.state.p + solid.q, np.zeros(0),
+                           np.zeros((0, 0)), fast, np.zeros((0, solid.gdim)))
     solid.f_int[:] = fast
     from dolfinx_sph import _compat
     _compat.scatter_reverse_add(solid._force)
@@ -247,7 +272,8 @@ def impact_run(comm, steps):
     u1 = comm.allreduce(float(np.sum(np.abs(solid.x[:n] - solid.X0[:n]))), op=MPI.SUM)
     smax = comm.allreduce(float(np.abs(solid.cauchy_stress()).max()), op=MPI.MAX)
     e = solid.energy
-    return np.array([v2, u1, smax, e["kinetic"], e["internal"], e["hourglass"]])
+    # (The hourglass energy of this uniaxial motion is round-off, so it is not compared.)
+    return np.array([v2, u1, smax, e["kinetic"], e["internal"]])
 
 
 def test_partition_independent_results():

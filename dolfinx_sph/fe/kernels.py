@@ -9,6 +9,9 @@ supported; their reference vertex order is DOLFINx's (lexicographic for quads/he
 import numba
 import numpy as np
 
+from dolfinx_sph.materials import eos_pressure_sound_speed, update_point
+from dolfinx_sph.materials.layout import FAILURE_NONE, KIND_FAILURE, P_G
+
 
 def reference_gradients(cell_name):
     """Shape-function gradients at the reference cell's centre, shape (num_vertices, tdim).
@@ -59,10 +62,12 @@ def hourglass_base_vectors(cell_name):
 
 
 @numba.njit(cache=True, inline="always")
-def _jacobian_inverse(x, nodes, dN, Jinv):
-    """Fill Jinv with the inverse Jacobian at the centre; return det J."""
+def _jacobian_inverse(x, nodes, dN, J, Jinv):
+    """Fill J and Jinv with the Jacobian and its inverse at the centre; return det J."""
     gdim = dN.shape[1]
-    J = np.zeros((3, 3))
+    for i in range(gdim):
+        for k in range(gdim):
+            J[i, k] = 0.0
     for a in range(nodes.shape[0]):
         for i in range(gdim):
             xi = x[nodes[a], i]
@@ -109,9 +114,10 @@ def _spatial_gradients(dN, Jinv, b):
 def signed_volumes(x, cells, dN, weight):
     """One-point (centre) volume of every cell, signed by the orientation of its vertices."""
     out = np.empty(cells.shape[0])
+    J = np.zeros((3, 3))
     Jinv = np.zeros((3, 3))
     for c in range(cells.shape[0]):
-        out[c] = weight * _jacobian_inverse(x, cells[c], dN, Jinv)
+        out[c] = weight * _jacobian_inverse(x, cells[c], dN, J, Jinv)
     return out
 
 
@@ -146,117 +152,241 @@ def corner_jacobian_signs_agree(x, cells):
     return ok
 
 
-@numba.njit(cache=True, parallel=True)
-def velocity_gradient(x_mid, x_new, v, cells, dN, weight, L, volume):
-    """Velocity gradient at the mid-step geometry and the cell volume at the new geometry.
+@numba.njit(cache=True, inline="always")
+def _add_stress_divergence(nodes, b, vol, S, c, pressure, f):
+    """f[a, i] += V sum_j (S_ij - pressure delta_ij) dN_a/dx_j for the nodes of cell c."""
+    gdim = b.shape[1]
+    for a in range(nodes.shape[0]):
+        for i in range(gdim):
+            s = -pressure * b[a, i]
+            for j in range(gdim):
+                s += S[c, i, j] * b[a, j]
+            f[nodes[a], i] += vol * s
+
+
+@numba.njit(cache=True, inline="always")
+def _add_hourglass(x, v, nodes, b, base, coefficient, f, f_hg, gamma):
+    """Flanagan-Belytschko viscous hourglass force of one cell, added to f and f_hg.
+
+    The hourglass shape vectors gamma = h - (h . x_j) b_j are orthogonal to every linear
+    velocity field, so rigid motion and uniform strain feel no hourglass force. The force
+    has the sign convention of the internal force (acceleration = (f_ext - f) / m).
+    """
+    gdim = b.shape[1]
+    nv = nodes.shape[0]
+    for m in range(base.shape[0]):
+        hx0 = 0.0
+        hx1 = 0.0
+        hx2 = 0.0
+        for a in range(nv):
+            hx0 += base[m, a] * x[nodes[a], 0]
+            hx1 += base[m, a] * x[nodes[a], 1]
+            if gdim == 3:
+                hx2 += base[m, a] * x[nodes[a], 2]
+        for a in range(nv):
+            g = base[m, a] - hx0 * b[a, 0] - hx1 * b[a, 1]
+            if gdim == 3:
+                g -= hx2 * b[a, 2]
+            gamma[a] = g
+        for i in range(gdim):
+            qh = 0.0
+            for a in range(nv):
+                qh += gamma[a] * v[nodes[a], i]
+            for a in range(nv):
+                fa = coefficient * qh * gamma[a]
+                f[nodes[a], i] += fa
+                f_hg[nodes[a], i] += fa
+
+
+@numba.njit(cache=True)
+def internal_force(x, v, cells, dN, weight, S, pressure, hourglass_coefficient, base, f, f_hg):
+    """Internal force of every cell at the current geometry, added to f.
 
     Args:
-        x_mid: Nodal coordinates at t_{n+1/2}.
-        x_new: Nodal coordinates at t_{n+1}.
-        v: Nodal velocities at t_{n+1/2}, shape (num_nodes, gdim).
+        x: Nodal coordinates of the current geometry.
+        v: Nodal velocities (read by the hourglass control only).
         cells: Cell-to-node table.
         dN: Reference gradients at the centre.
         weight: Reference cell volume.
-        L: Output (num_cells, 3, 3); rows/columns beyond gdim stay zero (plane strain).
-        volume: Output signed volume at x_new.
+        S: Deviatoric stress per cell (num_cells, 3, 3).
+        pressure: Pressure plus bulk viscosity per cell; NaN marks an eroded cell.
+        hourglass_coefficient: Per-cell viscous hourglass coefficient, kg/s (read only
+            when ``base`` has modes).
+        base: Hourglass base vectors (num_modes, nodes_per_cell).
+        f: Nodal force (num_nodes, gdim), added to.
+        f_hg: Nodal hourglass force, added to (its work is accounted separately).
     """
     gdim = dN.shape[1]
     nv = cells.shape[1]
-    for c in numba.prange(cells.shape[0]):
-        Jinv = np.zeros((3, 3))
-        b = np.empty((nv, gdim))
+    J = np.zeros((3, 3))
+    Jinv = np.zeros((3, 3))
+    b = np.empty((nv, gdim))
+    gamma = np.empty(nv)
+    for c in range(cells.shape[0]):
+        if np.isnan(pressure[c]):
+            continue
         nodes = cells[c]
-        _jacobian_inverse(x_mid, nodes, dN, Jinv)
+        vol = abs(weight * _jacobian_inverse(x, nodes, dN, J, Jinv))
+        _spatial_gradients(dN, Jinv, b)
+        _add_stress_divergence(nodes, b, vol, S, c, pressure[c], f)
+        if base.shape[0]:
+            _add_hourglass(x, v, nodes, b, base, hourglass_coefficient[c], f, f_hg, gamma)
+
+
+# Not cached: numba's cache does not see edits of the material kernels it calls.
+@numba.njit
+def cell_pass(x_old, x, v, cells, dN, weight, orientation, volume, cell_mass,
+              params, kinds, mat, rho, e, S, p, c, eps_p, T, damage, burn, q, L, eroded,
+              bulk_quad, bulk_lin, hourglass, base, dt, energy_dependent_eos, compute_force,
+              f, f_hg):
+    """One fused pass over the cells: kinematics, constitutive update, next internal force.
+
+    Per cell: the velocity gradient at the mid-step geometry (x_old + x) / 2, the volume at
+    the new geometry, density, bulk viscosity, trapezoidal pressure work, the shared
+    material update, erosion of failed cells, the cell's stable step, then (if
+    ``compute_force``) the internal and hourglass forces at the new state, which the next
+    step uses.
+
+    Returns:
+        (num_inverted, first_inverted, internal_energy_before, eroded_energy,
+         num_eroded, dt_stable), dt_stable before any CFL factor.
+    """
+    gdim = dN.shape[1]
+    nv = cells.shape[1]
+    J = np.zeros((3, 3))
+    Jinv = np.zeros((3, 3))
+    b = np.empty((nv, gdim))
+    gamma = np.empty(nv)
+    Q = np.empty((3, 3))
+    Dd = np.empty((3, 3))
+    St = np.empty((3, 3))
+    x_mid = np.empty((nv, gdim))
+    local = np.arange(nv)
+    inverted = 0
+    first_inverted = -1
+    internal_before = 0.0
+    eroded_energy = 0.0
+    num_eroded = 0
+    dt_stable = np.inf
+    exponent = (gdim - 1.0) / gdim
+    hourglass_scale = hourglass / 2.0 ** (gdim - 1)
+    for cell in range(cells.shape[0]):
+        if eroded[cell]:
+            continue
+        nodes = cells[cell]
+        mass = cell_mass[cell]
+        internal_before += mass * e[cell]
+        for a in range(nv):
+            for i in range(gdim):
+                x_mid[a, i] = 0.5 * (x_old[nodes[a], i] + x[nodes[a], i])
+        _jacobian_inverse(x_mid, local, dN, J, Jinv)
         _spatial_gradients(dN, Jinv, b)
         for i in range(3):
             for j in range(3):
-                L[c, i, j] = 0.0
+                L[cell, i, j] = 0.0
         for a in range(nv):
             for i in range(gdim):
                 va = v[nodes[a], i]
                 for j in range(gdim):
-                    L[c, i, j] += va * b[a, j]
-        volume[c] = weight * _jacobian_inverse(x_new, nodes, dN, Jinv)
-
-
-@numba.njit(cache=True)
-def internal_force(x, cells, dN, weight, sigma, f):
-    """Add f_int[a, i] = V sum_j sigma_ij dN_a/dx_j of every cell to the nodal array f.
-
-    Args:
-        x: Nodal coordinates of the current geometry.
-        cells: Cell-to-node table.
-        dN: Reference gradients at the centre.
-        weight: Reference cell volume.
-        sigma: Cauchy stress per cell (num_cells, 3, 3), bulk viscosity included.
-        f: Nodal force (num_nodes, gdim), added to.
-    """
-    gdim = dN.shape[1]
-    nv = cells.shape[1]
-    Jinv = np.zeros((3, 3))
-    b = np.empty((nv, gdim))
-    for c in range(cells.shape[0]):
-        nodes = cells[c]
-        vol = abs(weight * _jacobian_inverse(x, nodes, dN, Jinv))
+                    L[cell, i, j] += va * b[a, j]
+        vol = weight * _jacobian_inverse(x, nodes, dN, J, Jinv) * orientation[cell]
+        if not vol > 0.0:
+            inverted += 1
+            if first_inverted < 0:
+                first_inverted = cell
+            continue
+        dV = vol - volume[cell]
+        volume[cell] = vol
+        rho[cell] = mass / vol
+        trace = L[cell, 0, 0] + L[cell, 1, 1] + L[cell, 2, 2]
+        length = vol ** (1.0 / gdim)
+        qc = 0.0
+        if trace < 0.0:
+            qc = rho[cell] * length * (bulk_quad * length * trace * trace
+                                       - bulk_lin * c[cell] * trace)
+        q[cell] = qc
+        p_old = p[cell]
+        e[cell] -= (p_old + qc) * dV / mass
+        update_point(params, kinds, cell, L, dt, rho, e, S, p, c, eps_p, T, damage, burn,
+                     mat, Q, Dd, St)
+        # Trapezoidal pressure work: correct the predictor with the new pressure.
+        e[cell] -= 0.5 * (p[cell] - p_old) * dV / mass
+        m = mat[cell]
+        failed = kinds[m, KIND_FAILURE] != FAILURE_NONE and damage[cell] >= 1.0
+        if energy_dependent_eos:
+            p[cell], c[cell] = eos_pressure_sound_speed(params, kinds, m, rho[cell], e[cell],
+                                                        burn[cell])
+            if failed and p[cell] < 0.0:
+                p[cell] = 0.0
+        if failed:
+            eroded[cell] = True
+            eroded_energy += mass * e[cell]
+            num_eroded += 1
+            continue
         _spatial_gradients(dN, Jinv, b)
+        c_long = np.sqrt(c[cell] ** 2 + 4.0 * params[m, P_G] / (3.0 * rho[cell]))
+        grad2 = 0.0
         for a in range(nv):
             for i in range(gdim):
-                s = 0.0
-                for j in range(gdim):
-                    s += sigma[c, i, j] * b[a, j]
-                f[nodes[a], i] += vol * s
+                grad2 += b[a, i] * b[a, i]
+        crit = 2.0 / np.sqrt(nv * grad2)
+        damp = bulk_lin * c_long + bulk_quad * crit * max(-trace, 0.0)
+        dt_cell = crit / (damp + np.sqrt(damp * damp + c_long * c_long))
+        if dt_cell < dt_stable:
+            dt_stable = dt_cell
+        if compute_force:
+            _add_stress_divergence(nodes, b, vol, S, cell, p[cell] + qc, f)
+            if base.shape[0]:
+                coefficient = hourglass_scale * rho[cell] * c_long * vol ** exponent
+                _add_hourglass(x, v, nodes, b, base, coefficient, f, f_hg, gamma)
+    return inverted, first_inverted, internal_before, eroded_energy, num_eroded, dt_stable
 
 
 @numba.njit(cache=True)
-def hourglass_force(x, v, cells, dN, base, coefficient, f):
-    """Flanagan-Belytschko viscous hourglass control; adds to f and returns its power.
+def kick(v, v_old, f_int, f_ext, inv_mass, dt_kick, num_owned):
+    """v_old <- v (all local nodes); v += dt_kick (f_ext - f_int) / m on owned nodes.
 
-    The hourglass shape vectors gamma = h - (h . x_j) b_j are orthogonal to every linear
-    velocity field, so rigid motion and uniform strain feel no hourglass force.
+    ``f_ext`` with zero rows means no external force.
+    """
+    gdim = v.shape[1]
+    has_external = f_ext.shape[0] > 0
+    for n in range(v.shape[0]):
+        for i in range(gdim):
+            v_old[n, i] = v[n, i]
+    for n in range(num_owned):
+        for i in range(gdim):
+            net = -f_int[n, i]
+            if has_external:
+                net += f_ext[n, i]
+            v[n, i] += dt_kick * net * inv_mass[n]
 
-    Args:
-        x: Nodal coordinates.
-        v: Nodal velocities.
-        cells: Cell-to-node table.
-        dN: Reference gradients at the centre.
-        base: Hourglass base vectors (num_modes, nodes_per_cell).
-        coefficient: Per-cell viscous coefficient, force per hourglass velocity (kg/s).
-        f: Nodal internal-force array (num_nodes, gdim), added to with the same sign
-            convention as the stress divergence (acceleration = (f_ext - f) / m).
+
+@numba.njit(cache=True)
+def drift(x, x_old, v, v_old, mass, f_hg, f_ext, num_owned, dt):
+    """x_old <- x; x += dt v (all local nodes), and the step's energy terms.
 
     Returns:
-        Power of the hourglass forces acting on the nodes (<= 0, dissipated).
+        (kinetic energy of the owned nodes at the mid-velocity, hourglass power of the
+        local partial forces (each cell counted once), external power on owned nodes).
     """
-    gdim = dN.shape[1]
-    nv = cells.shape[1]
-    nmode = base.shape[0]
-    Jinv = np.zeros((3, 3))
-    b = np.empty((nv, gdim))
-    gamma = np.empty(nv)
-    power = 0.0
-    for c in range(cells.shape[0]):
-        nodes = cells[c]
-        _jacobian_inverse(x, nodes, dN, Jinv)
-        _spatial_gradients(dN, Jinv, b)
-        for m in range(nmode):
-            hx = np.zeros(3)
-            for a in range(nv):
-                for j in range(gdim):
-                    hx[j] += base[m, a] * x[nodes[a], j]
-            for a in range(nv):
-                g = base[m, a]
-                for j in range(gdim):
-                    g -= hx[j] * b[a, j]
-                gamma[a] = g
-            for i in range(gdim):
-                q = 0.0
-                for a in range(nv):
-                    q += gamma[a] * v[nodes[a], i]
-                for a in range(nv):
-                    fa = coefficient[c] * q * gamma[a]
-                    f[nodes[a], i] += fa
-                    power -= fa * v[nodes[a], i]
-    return power
+    gdim = v.shape[1]
+    has_hourglass = f_hg.shape[0] > 0
+    has_external = f_ext.shape[0] > 0
+    kinetic = 0.0
+    p_hourglass = 0.0
+    p_external = 0.0
+    for n in range(x.shape[0]):
+        for i in range(gdim):
+            x_old[n, i] = x[n, i]
+            x[n, i] += dt * v[n, i]
+            vm = 0.5 * (v[n, i] + v_old[n, i])
+            if has_hourglass:
+                p_hourglass += f_hg[n, i] * vm
+            if n < num_owned:
+                kinetic += 0.5 * mass[n] * vm * vm
+                if has_external:
+                    p_external += f_ext[n, i] * vm
+    return kinetic, p_hourglass, p_external
 
 
 @numba.njit(cache=True)
@@ -270,11 +400,12 @@ def critical_lengths(x, cells, dN):
     """
     gdim = dN.shape[1]
     nv = cells.shape[1]
+    J = np.zeros((3, 3))
     Jinv = np.zeros((3, 3))
     b = np.empty((nv, gdim))
     out = np.empty(cells.shape[0])
     for c in range(cells.shape[0]):
-        _jacobian_inverse(x, cells[c], dN, Jinv)
+        _jacobian_inverse(x, cells[c], dN, J, Jinv)
         _spatial_gradients(dN, Jinv, b)
         s = 0.0
         for a in range(nv):

@@ -16,9 +16,9 @@ import dolfinx.fem
 
 from dolfinx_sph import _compat
 from dolfinx_sph.fe import kernels
-from dolfinx_sph.materials import (Material, MaterialState, MaterialTable, eos_update,
-                                   longitudinal_wave_speed, update_points)
-from dolfinx_sph.materials.layout import EOS_LINEAR, KIND_EOS, KIND_STRENGTH, STRENGTH_NONE
+from dolfinx_sph.materials import (Material, MaterialState, MaterialTable,
+                                   longitudinal_wave_speed)
+from dolfinx_sph.materials.layout import EOS_LINEAR, KIND_EOS
 
 logger = logging.getLogger(__name__)
 
@@ -111,12 +111,15 @@ class ExplicitSolid:
         self._force = dolfinx.fem.Function(self.V)
         self.v = self.velocity.x.array.reshape(-1, self.gdim)
         self.f_int = self._force.x.array.reshape(-1, self.gdim)
-        # Forces that other stages (coupling, loads) add each step; zeroed after use.
-        self.f_ext = np.zeros((self.num_nodes, self.gdim))
-        self._f_hourglass = np.zeros((self.num_nodes, self.gdim)) if self.hourglass else None
+        # Forces that other stages (coupling, loads) add each step, see external_force().
+        self._external = None
+        # Hourglass forces are kept apart to account their work; empty without control.
+        self._f_hourglass = np.zeros((self.num_nodes if self.hourglass else 0, self.gdim))
+        self._no_force = np.zeros((0, self.gdim))
+        self._x_old = self.x.copy()
+        self._v_old = np.zeros_like(self.v)
 
         self.table, mat_ids = self._material_ids(material, cell_tags)
-        self._has_strength = bool(np.any(self.table.kinds[:, KIND_STRENGTH] != STRENGTH_NONE))
         self._energy_dependent_eos = bool(np.any(self.table.kinds[:, KIND_EOS] != EOS_LINEAR))
 
         self.volume0 = kernels.signed_volumes(self.x, self.cells, self._dN, self._weight)
@@ -131,12 +134,18 @@ class ExplicitSolid:
         self.mass = self._lumped_mass()
         self._inv_mass = np.where(self.mass > 0, 1.0 / np.where(self.mass > 0, self.mass, 1.0), 0.0)
 
+        self._force_valid = False  # f_int already holds the force at the current state
+        self._dt_stable = None  # this rank's stable step at the current state
+        self._geometry_synced = True
         self.bcs = []
+        self.walls = []
         self.t = 0.0
         self.step_count = 0
         self._dt_prev = None
+        self._dt_kick = 0.0
         self.energy = {"time": 0.0, "kinetic": 0.0, "internal": 0.0, "hourglass": 0.0,
                        "external_work": 0.0, "eroded": 0.0}
+        self._kinetic_owned = 0.0
         self._e_hourglass = 0.0
         self._w_external = 0.0
         self._e_eroded = 0.0
@@ -254,6 +263,27 @@ class ExplicitSolid:
         self._apply_bcs(self.v, 0.0)
         return bc
 
+    def add_rigid_wall(self, facet_tags, tags, *, point, normal):
+        """A fixed, frictionless rigid plane that the nodes of the tagged facets cannot cross.
+
+        A node that touches the plane (or is behind it) and moves into it loses its normal
+        velocity (a perfectly plastic node-on-wall impact); it leaves the wall freely as
+        soon as the body pulls it away, so impact and rebound need no other condition.
+
+        Args:
+            facet_tags: Facet meshtags of the solid's mesh.
+            tags: Tag or tags of the facets that may touch the wall.
+            point: A point of the plane, m.
+            normal: Normal of the plane pointing towards the body.
+        """
+        normal = np.asarray(normal, dtype=np.float64)[:self.gdim]
+        length = np.linalg.norm(normal)
+        if not length > 0:
+            raise ValueError(f"the wall normal must be a non-zero vector, got {normal.tolist()}")
+        nodes = self.facet_nodes(facet_tags, tags)
+        self.walls.append((nodes, np.asarray(point, dtype=np.float64)[:self.gdim],
+                           normal / length))
+
     def facet_nodes(self, facet_tags, tags):
         """Local node indices on the facets carrying any of the given tags."""
         tdim = self.mesh.topology.dim
@@ -280,43 +310,75 @@ class ExplicitSolid:
             self.v[:] = np.asarray(velocity, dtype=np.float64)
         self._apply_bcs(self.v, self.t)
 
+    def external_force(self):
+        """Nodal array (owned and ghost nodes, N) that other stages add forces into.
+
+        The first call switches the external-force stage on: from then on, every kick sums
+        the ghost-node parts into their owners, applies the force, accounts its work and
+        zeroes the array. A scene that never calls this pays nothing for it.
+        """
+        if self._external is None:
+            self._external = dolfinx.fem.Function(self.V)
+        return self._external.x.array.reshape(-1, self.gdim)
+
     def stable_time_step(self):
         """Largest stable step (before the CFL factor) over all ranks, s."""
-        c = longitudinal_wave_speed(self.table.params, self.table.kinds, self.state.mat,
-                                    self.state.rho, self.state.c)
-        length = kernels.critical_lengths(self.x, self.cells, self._dN)
-        quad, lin = self.bulk_viscosity
-        trace = np.minimum(np.trace(self.L, axis1=1, axis2=2), 0.0)
-        damp = lin * c + quad * length * np.abs(trace)
-        dt = length / (damp + np.sqrt(damp**2 + c**2))
-        dt = dt[~self.eroded]
-        return self.comm.allreduce(float(dt.min()) if dt.size else np.inf, op=MPI.MIN)
+        if self._dt_stable is None:
+            c = longitudinal_wave_speed(self.table.params, self.table.kinds, self.state.mat,
+                                        self.state.rho, self.state.c)
+            length = kernels.critical_lengths(self.x, self.cells, self._dN)
+            quad, lin = self.bulk_viscosity
+            trace = np.minimum(np.trace(self.L, axis1=1, axis2=2), 0.0)
+            damp = lin * c + quad * length * np.abs(trace)
+            dt = (length / (damp + np.sqrt(damp**2 + c**2)))[~self.eroded]
+            self._dt_stable = float(dt.min()) if dt.size else np.inf
+        return self.comm.allreduce(self._dt_stable, op=MPI.MIN)
+
+    def sync_geometry(self):
+        """Write the current nodal positions into the DOLFINx mesh and the displacement.
+
+        The time step works on its own arrays; this runs only where DOLFINx reads the
+        geometry (the UFL force path, output, user queries).
+        """
+        if not self._geometry_synced:
+            self.mesh.geometry.x[self._geometry_node, :self.gdim] = self.x
+            self.displacement.x.array[:] = (self.x - self.X0).ravel()
+            self._geometry_synced = True
 
     # -- the step -------------------------------------------------------------------------
     def compute_internal_force(self):
-        """f_int (owned and ghost nodes, ghost parts added in) at the current state."""
-        sigma = self.cauchy_stress()
-        self.f_int[:] = 0.0
-        if self.backend == "numba":
-            kernels.internal_force(self.x, self.cells, self._dN, self._weight, sigma, self.f_int)
-        else:
-            self.mesh.geometry.x[self._geometry_node, :self.gdim] = self.x
-            g = self.gdim
-            self._sigma_fn.x.array.reshape(-1, g * g)[self._sigma_dofs] = \
-                sigma[:, :g, :g].reshape(-1, g * g)
-            _compat.assemble_vector_into(self._force.x.array, self._force_form)
-        if self.hourglass:
+        """f_int at the current state on owned nodes (ghost parts summed in)."""
+        if self.backend == "ufl":
+            self.sync_geometry()
+            self.f_int[:] = 0.0
             self._f_hourglass[:] = 0.0
-            c = longitudinal_wave_speed(self.table.params, self.table.kinds, self.state.mat,
-                                        self.state.rho, self.state.c)
-            exponent = (self.gdim - 1) / self.gdim
-            coefficient = (self.hourglass * self.state.rho * c * self.volume**exponent
-                           / 2 ** (self.gdim - 1))
-            coefficient[self.eroded] = 0.0
-            kernels.hourglass_force(self.x, self.v, self.cells, self._dN, self._hourglass_base,
-                                    coefficient, self._f_hourglass)
-            self.f_int += self._f_hourglass
+            g = self.gdim
+            sigma = self.cauchy_stress()[:, :g, :g]
+            self._sigma_fn.x.array.reshape(-1, g * g)[self._sigma_dofs] = sigma.reshape(-1, g * g)
+            _compat.assemble_vector_into(self._force.x.array, self._force_form)
+            if self.hourglass:
+                zero = np.zeros(self.num_cells)
+                kernels.internal_force(self.x, self.v, self.cells, self._dN, self._weight,
+                                       np.zeros_like(self.state.S), zero,
+                                       self._hourglass_coefficients(), self._hourglass_base,
+                                       self.f_int, self._f_hourglass)
+        elif not self._force_valid:
+            self.f_int[:] = 0.0
+            self._f_hourglass[:] = 0.0
+            pressure = np.where(self.eroded, np.nan, self.state.p + self.q)
+            kernels.internal_force(self.x, self.v, self.cells, self._dN, self._weight,
+                                   self.state.S, pressure, self._hourglass_coefficients(),
+                                   self._hourglass_base, self.f_int, self._f_hourglass)
         _compat.scatter_reverse_add(self._force)
+        self._force_valid = False
+
+    def _hourglass_coefficients(self):
+        if not self.hourglass:
+            return np.zeros(0)
+        c = longitudinal_wave_speed(self.table.params, self.table.kinds, self.state.mat,
+                                    self.state.rho, self.state.c)
+        exponent = (self.gdim - 1) / self.gdim
+        return self.hourglass / 2 ** (self.gdim - 1) * self.state.rho * c * self.volume**exponent
 
     def cauchy_stress(self):
         """Cauchy stress per cell, bulk viscosity included; zero in eroded cells."""
@@ -328,62 +390,57 @@ class ExplicitSolid:
         return sigma
 
     def kick(self, dt):
-        """v_{n+1/2} = v_{n-1/2} + dt_n (f_ext - f_int) / M, then velocity BCs."""
-        dt_kick = 0.5 * dt if self._dt_prev is None else 0.5 * (dt + self._dt_prev)
-        v_old = self.v[:self.num_owned_nodes].copy()
-        n = self.num_owned_nodes
-        net = self.f_ext[:n] - self.f_int[:n]
-        self.v[:n] += dt_kick * net * self._inv_mass[:n, None]
-        v_free = self.v[:n].copy()
-        self._apply_bcs(self.v, self.t + 0.5 * dt)
-        reaction = (self.v[:n] - v_free) * self.mass[:n, None] / dt_kick
-        v_mid = 0.5 * (v_old + self.v[:n])
-        external = self.f_ext[:n] + reaction
-        self._w_external += dt_kick * float(np.sum(external * v_mid))
-        if self.hourglass:
-            self._e_hourglass += dt_kick * float(np.sum(self._f_hourglass[:n] * v_mid))
-        self._kinetic_owned = 0.5 * float(np.sum(self.mass[:n, None] * v_mid**2))
+        """v_{n+1/2} = v_{n-1/2} + dt_n (f_ext - f_int) / M, then velocity constraints."""
+        self._dt_kick = dt_kick = 0.5 * dt if self._dt_prev is None else 0.5 * (dt + self._dt_prev)
+        f_ext = self._no_force
+        if self._external is not None:
+            _compat.scatter_reverse_add(self._external)
+            f_ext = self._external.x.array.reshape(-1, self.gdim)
+        kernels.kick(self.v, self._v_old, self.f_int, f_ext, self._inv_mass, dt_kick,
+                     self.num_owned_nodes)
+        self._w_external += self._apply_bcs(self.v, self.t + 0.5 * dt, self._v_old)
         _compat.scatter_forward(self.velocity)
-        self.f_ext[:] = 0.0
 
     def drift(self, dt):
-        """x_{n+1} = x_n + dt v_{n+1/2} (all local nodes; the mesh geometry follows)."""
-        self._x_old = self.x.copy()
-        self.x += dt * self.v
-        self.displacement.x.array[:] = (self.x - self.X0).ravel()
-        self.mesh.geometry.x[self._geometry_node, :self.gdim] = self.x
+        """x_{n+1} = x_n + dt v_{n+1/2} on all local nodes, and the step's energy terms."""
+        f_ext = self._no_force if self._external is None else \
+            self._external.x.array.reshape(-1, self.gdim)
+        kinetic, p_hourglass, p_external = kernels.drift(
+            self.x, self._x_old, self.v, self._v_old, self.mass, self._f_hourglass, f_ext,
+            self.num_owned_nodes, dt)
+        self._kinetic_owned = kinetic
+        self._e_hourglass += self._dt_kick * p_hourglass
+        self._w_external += self._dt_kick * p_external
+        if self._external is not None:
+            self._external.x.array[:] = 0.0
+        self._geometry_synced = False
 
     def update_stress(self, dt):
-        """Strain rate at the mid-step geometry, then one constitutive update per cell."""
+        """Strain rate at the mid-step geometry, one constitutive update per cell and, on the
+        numba path, the internal force and stable step of the new state."""
         st = self.state
-        internal_n = float(np.sum(self.cell_mass[~self.eroded] * st.e[~self.eroded]))
-        x_mid = 0.5 * (self._x_old + self.x)
-        signed = np.empty(self.num_cells)
-        kernels.velocity_gradient(x_mid, self.x, self.v, self.cells, self._dN, self._weight,
-                                  self.L, signed)
-        oriented = signed * self._orientation
-        inverted = oriented <= 0.0
-        if inverted.any():
+        compute_force = self.backend == "numba"
+        if compute_force:
+            self.f_int[:] = 0.0
+            self._f_hourglass[:] = 0.0
+        quad, lin = self.bulk_viscosity
+        inverted, first, internal_n, eroded_energy, num_eroded, dt_stable = kernels.cell_pass(
+            self._x_old, self.x, self.v, self.cells, self._dN, self._weight, self._orientation,
+            self.volume, self.cell_mass, self.table.params, self.table.kinds, st.mat, st.rho,
+            st.e, st.S, st.p, st.c, st.eps_p, st.T, st.damage, st.burn, self.q, self.L,
+            self.eroded, quad, lin, self.hourglass, self._hourglass_base, dt,
+            self._energy_dependent_eos, compute_force, self.f_int, self._f_hourglass)
+        if self.comm.allreduce(inverted, op=MPI.SUM):
+            count = self.comm.allreduce(inverted, op=MPI.SUM)
             raise FloatingPointError(
-                f"{int(inverted.sum())} cells inverted at step {self.step_count + 1} "
-                f"(t = {self.t + dt:.4e} s, first local cell {int(np.flatnonzero(inverted)[0])}): "
-                "reduce the CFL factor or the loading, or enable erosion of the material")
-        dV = oriented - self.volume
-        self.volume = oriented
-        st.rho[:] = self.cell_mass / self.volume
-        self.q = self._bulk_viscosity()
-        p_old = st.p.copy()
-        st.e -= (p_old + self.q) * dV / self.cell_mass
-        update_points(self.table.params, self.table.kinds, st.mat, self.L, dt, st.rho, st.e,
-                      st.S, st.p, st.c, st.eps_p, st.T, st.damage, st.burn)
-        # Trapezoidal pressure work: correct the predictor with the new pressure.
-        st.e -= 0.5 * (st.p - p_old) * dV / self.cell_mass
-        if self._energy_dependent_eos:
-            eos_update(self.table.params, self.table.kinds, st.mat, st.rho, st.e, st.burn,
-                       st.p, st.c)
-            # Failed points carry no tension (damage only grows where failure is modelled).
-            np.maximum(st.p, 0.0, out=st.p, where=st.damage >= 1.0)
-        self._erode()
+                f"{count} cells inverted at step {self.step_count + 1} (t = {self.t + dt:.4e} s, "
+                f"first local cell {first}): reduce the CFL factor or the loading, or enable "
+                "erosion of the material")
+        if num_eroded:
+            self._e_eroded += eroded_energy
+            logger.info("eroded %d cells at step %d", num_eroded, self.step_count + 1)
+        self._force_valid = compute_force
+        self._dt_stable = dt_stable
         self.energy = self._energy_account(internal_n)
         self.t += dt
         self.step_count += 1
@@ -397,30 +454,37 @@ class ExplicitSolid:
         self.update_stress(dt)
 
     # -- helpers ------------------------------------------------------------------------
-    def _apply_bcs(self, v, t):
+    def _apply_bcs(self, v, t, v_old=None):
+        """Impose velocity BCs and rigid walls; return the work of their reactions.
+
+        The reaction on a constrained owned node is m (v_after - v_before) / dt_kick; its
+        work over the step uses the mid-step velocity (v_old + v_after) / 2.
+        """
+        work = 0.0
+        n = self.num_owned_nodes
         for bc in self.bcs:
             values = bc.values(t)
             for k, comp in enumerate(bc.components):
+                before = v[bc.nodes, comp]
                 v[bc.nodes, comp] = values[k]
-
-    def _bulk_viscosity(self):
-        quad, lin = self.bulk_viscosity
-        if quad == 0.0 and lin == 0.0:
-            return np.zeros(self.num_cells)
-        trace = np.trace(self.L, axis1=1, axis2=2)
-        length = self.volume ** (1.0 / self.gdim)
-        compress = trace < 0.0
-        q = self.state.rho * length * (quad * length * trace**2 - lin * self.state.c * trace)
-        return np.where(compress, q, 0.0)
-
-    def _erode(self):
-        if not self._has_strength:
-            return
-        failed = (self.state.damage >= 1.0) & ~self.eroded
-        if failed.any():
-            self._e_eroded += float(np.sum(self.cell_mass[failed] * self.state.e[failed]))
-            self.eroded |= failed
-            logger.info("eroded %d cells at step %d", int(failed.sum()), self.step_count + 1)
+                if v_old is not None:
+                    owned = bc.nodes < n
+                    nodes = bc.nodes[owned]
+                    work += float(np.sum(self.mass[nodes] * (values[k] - before[owned])
+                                         * 0.5 * (v_old[nodes, comp] + values[k])))
+        for nodes, point, normal in self.walls:
+            gap = (self.x[nodes] - point) @ normal
+            vn = v[nodes] @ normal
+            hit = (gap <= 0.0) & (vn < 0.0)
+            v[nodes[hit]] -= vn[hit, None] * normal
+            # Frictionless and plastic: the reaction removes the normal velocity vn, so its
+            # work is m (-vn) (v_old . normal) / 2 (the normal velocity after is zero).
+            if v_old is not None:
+                owned = nodes[hit] < n
+                hit_nodes = nodes[hit][owned]
+                work += float(np.sum(self.mass[hit_nodes] * (-vn[hit][owned])
+                                     * 0.5 * (v_old[hit_nodes] @ normal)))
+        return work
 
     def _energy_account(self, internal_n):
         local = np.array([self._kinetic_owned, internal_n, self._e_hourglass, self._w_external,
@@ -458,8 +522,10 @@ class ExplicitSolid:
         self.t, self.step_count = float(t), int(steps)
         self._dt_prev = None if np.isnan(dt_prev) else float(dt_prev)
         self._e_hourglass, self._w_external, self._e_eroded = float(e_hg), float(w_ext), float(e_er)
-        self.displacement.x.array[:] = (self.x - self.X0).ravel()
-        self.mesh.geometry.x[self._geometry_node, :self.gdim] = self.x
+        self._force_valid = False
+        self._dt_stable = None
+        self._geometry_synced = False
+        self.sync_geometry()
 
     def total_energy_error(self, reference):
         """(E_kin + E_int + E_hourglass - W_ext) relative to a reference energy."""

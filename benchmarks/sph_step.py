@@ -1,0 +1,98 @@
+"""Benchmark of the SPH step (not a test): rubber rings 2-D and 3-D elastic blocks.
+
+Prints particle-steps/s, ns per pair interaction and the split between neighbour search
+and the rate passes for 1 and 2 threads; the last line is one JSON object.
+
+    /usr/bin/python3 benchmarks/sph_step.py [--large] [--steps N]
+"""
+
+import argparse
+import json
+import logging
+import time
+
+import numba
+import numpy as np
+
+from dolfinx_sph.sph import box
+from dolfinx_sph.sph.problems import elastic_table, rubber_rings
+
+logger = logging.getLogger("sph_step")
+
+
+def _rings():
+    setup = rubber_rings(dx=5.0e-4, eta=1.5)
+    return setup.particles, setup.table, setup.options
+
+
+def _block(n):
+    side = round(n ** (1.0 / 3.0))
+    dx = 1.0e-3
+    ps = box([0.0] * 3, [side * dx] * 3, dx, 2700.0, eta=1.2)
+    rng = np.random.default_rng(0)
+    ps.v[:] = 1.0 * rng.standard_normal(ps.v.shape)  # some motion, so the list ages
+    return ps, elastic_table(2700.0, 68.6e9, 26.3e9), dict(alpha=1.0, beta=2.0)
+
+
+def measure(name, make, threads, steps):
+    """Time `steps` steps after a warm-up; returns a dict of figures."""
+    numba.set_num_threads(threads)
+    ps, table, options = make()
+    solver = __import__("dolfinx_sph.sph", fromlist=["SPHSolver"]).SPHSolver(ps, table,
+                                                                            **options)
+    dt = solver.stable_dt()
+    for _ in range(3):  # compile and warm up
+        solver.step(dt)
+    for key in solver.timings:
+        solver.timings[key] = 0.0
+    builds0 = solver.neighbours.n_builds
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        solver.step(dt)
+    wall = time.perf_counter() - t0
+    n = solver.ps.n_owned
+    pairs = int(solver.neighbours.offsets[-1])  # directed pairs in the list (with skin)
+    passes = solver.timings["forces"] + solver.timings["kinematics"]
+    out = {
+        "case": name, "threads": threads, "particles": n, "steps": steps,
+        "neighbours_per_particle": pairs / n,
+        "particle_steps_per_s": n * steps / wall,
+        "ns_per_pair": 1e9 * passes / (2.0 * pairs * steps),
+        "search_fraction": solver.timings["search"] / wall,
+        "passes_fraction": passes / wall,
+        "material_fraction": solver.timings["material"] / wall,
+        "rebuilds": solver.neighbours.n_builds - builds0,
+    }
+    print(f"{name:10s} threads={threads} N={n:8d} nbrs={out['neighbours_per_particle']:5.1f} "
+          f"{out['particle_steps_per_s']:.3e} particle-steps/s  "
+          f"{out['ns_per_pair']:.1f} ns/pair/pass  search {100 * out['search_fraction']:.0f}%"
+          f"  passes {100 * out['passes_fraction']:.0f}%  material "
+          f"{100 * out['material_fraction']:.0f}%  rebuilds {out['rebuilds']}")
+    return out
+
+
+def main():
+    """Run the cases and print the figures and the JSON line."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--large", action="store_true", help="also the 1e6-particle block")
+    parser.add_argument("--steps", type=int, default=20)
+    args = parser.parse_args()
+    cases = [("rings", _rings), ("block1e4", lambda: _block(10**4)),
+             ("block1e5", lambda: _block(10**5))]
+    if args.large:
+        cases.append(("block1e6", lambda: _block(10**6)))
+    results = []
+    for name, make in cases:
+        for threads in (1, 2):
+            results.append(measure(name, make, threads, args.steps))
+    summary = {"results": results}
+    for name, _ in cases:
+        one = [r for r in results if r["case"] == name and r["threads"] == 1][0]
+        two = [r for r in results if r["case"] == name and r["threads"] == 2][0]
+        summary[f"{name}_speedup_2_threads"] = (two["particle_steps_per_s"]
+                                                / one["particle_steps_per_s"])
+    print(json.dumps(summary))
+
+
+if __name__ == "__main__":
+    main()

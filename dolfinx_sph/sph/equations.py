@@ -1,0 +1,390 @@
+"""SPH rate equations as numba kernels on plain arrays (gather form, race-free threads).
+
+Every pass loops (``prange``) over *query* particles and, for each, over its neighbours in
+a CSR list; it writes only to the query particle's own entries, so threads never race.
+Each pair is therefore evaluated from both sides, with a pair term that is antisymmetric
+in (i, j) by construction: ``x_i - x_j``, ``v_i - v_j`` change sign exactly, and every
+pair average (``h_ij, c_ij, rho_ij, P_i + P_j, R_i + R_j``) is a commutative sum. The
+force i receives from j is thus exactly the negative of the force j receives from i, and
+total momentum is conserved to round-off.
+
+Query and neighbour arrays are passed separately, so the same kernels serve
+particle-particle pairs and pairs with appended *source* particles (e.g. FE virtual
+particles): the force on a source is the exact reaction of the forces it exerts.
+
+Equations (Monaghan, "Smoothed particle hydrodynamics", Rep. Prog. Phys. 68 (2005) 1703;
+Libersky et al., J. Comput. Phys. 109 (1993) 67 for the solid form), with
+``sigma = -p I + S``, ``P = sigma / rho^2``, ``grad_i W_ij = F_ij (x_i - x_j)``:
+
+- continuity: ``drho_i/dt = sum_j m_j (v_i - v_j) . grad_i W_ij``;
+- momentum: ``dv_i/dt = sum_j m_j (P_i + P_j - Pi_ij I + (R_i + R_j) f_ij^n) grad_i W_ij``;
+- energy (volumetric and viscous part): ``de_i/dt = (p_i / rho_i^2) drho_i/dt
+  + 1/2 sum_j m_j Pi_ij (v_i - v_j) . grad_i W_ij``; the deviatoric work is added by the
+  material kernel from ``L``;
+- velocity gradient: ``L_i = sum_j (m_j / rho_j) (v_j - v_i) (x) grad_i W_ij``;
+- artificial viscosity (Monaghan & Gingold, J. Comput. Phys. 52 (1983) 374):
+  ``Pi_ij = (-alpha c_ij mu_ij + beta mu_ij^2) / rho_ij`` for approaching pairs, with
+  ``mu_ij = h_ij (v_ij . x_ij) / (r_ij^2 + 0.01 h_ij^2)``;
+- artificial stress (Monaghan, J. Comput. Phys. 159 (2000) 290; Gray, Monaghan & Swift,
+  Comput. Methods Appl. Mech. Eng. 190 (2001) 6641): ``f_ij = W(r_ij)/W(dp)``, ``R`` from
+  :func:`artificial_stress`;
+- artificial conductivity (Price, J. Comput. Phys. 227 (2008) 10040):
+  ``de_i/dt += sum_j m_j alpha_u v_sig (e_i - e_j) / rho_ij F_ij r_ij`` with
+  ``v_sig = sqrt(|p_i - p_j| / rho_ij)`` (removes wall heating at contacts and shocks);
+- XSPH (Monaghan, J. Comput. Phys. 82 (1989) 1): ``dx_i/dt = v_i + eps sum_j
+  (m_j / rho_ij) (v_j - v_i) W_ij``.
+"""
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from .kernels import dshape_over_q, kernel_norm, shape
+
+#: Regularisation of mu_ij in the artificial viscosity: r^2 + ETA_AV h^2 (Monaghan 1992).
+ETA_AV = 0.01
+
+
+@njit(cache=True)
+def stress_over_rho2(dim, n, p, S, rho, out):
+    """out[i] = (-p_i I + S_i)[:dim, :dim] / rho_i^2 for i < n (serial: memory bound)."""
+    for i in range(n):
+        inv = 1.0 / (rho[i] * rho[i])
+        for a in range(dim):
+            for b in range(dim):
+                out[i, a, b] = S[i, a, b] * inv
+            out[i, a, a] -= p[i] * inv
+
+
+@njit(cache=True)
+def _jacobi_eig3(A, V):
+    """Eigen-decomposition of symmetric 3x3 A in place (cyclic Jacobi); V gets vectors."""
+    for a in range(3):
+        for b in range(3):
+            V[a, b] = 1.0 if a == b else 0.0
+    for _sweep in range(30):
+        off = A[0, 1] ** 2 + A[0, 2] ** 2 + A[1, 2] ** 2
+        scale = A[0, 0] ** 2 + A[1, 1] ** 2 + A[2, 2] ** 2
+        if off <= 1e-30 * scale or off == 0.0:
+            return
+        for pq in range(3):
+            p = 0 if pq < 2 else 1
+            q = 1 if pq == 0 else 2
+            if A[p, q] == 0.0:
+                continue
+            theta = (A[q, q] - A[p, p]) / (2.0 * A[p, q])
+            t = math.copysign(1.0, theta) / (abs(theta) + math.sqrt(theta * theta + 1.0))
+            cs = 1.0 / math.sqrt(t * t + 1.0)
+            sn = t * cs
+            for k in range(3):
+                akp = A[k, p]
+                akq = A[k, q]
+                A[k, p] = cs * akp - sn * akq
+                A[k, q] = sn * akp + cs * akq
+            for k in range(3):
+                apk = A[p, k]
+                aqk = A[q, k]
+                A[p, k] = cs * apk - sn * aqk
+                A[q, k] = sn * apk + cs * aqk
+            for k in range(3):
+                vkp = V[k, p]
+                vkq = V[k, q]
+                V[k, p] = cs * vkp - sn * vkq
+                V[k, q] = sn * vkp + cs * vkq
+
+
+@njit(parallel=True, cache=True)
+def artificial_stress(dim, n, epsilon, P, rho, out):
+    """Monaghan's artificial stress R_i from P_i = sigma_i / rho_i^2, for i < n.
+
+    In the principal frame of sigma, ``R^kk = -epsilon sigma^kk / rho^2`` where
+    ``sigma^kk > 0`` (tension) and 0 otherwise; rotated back to the lab frame.
+    """
+    for i in prange(n):
+        for a in range(dim):
+            for b in range(dim):
+                out[i, a, b] = 0.0
+        if dim == 1:
+            if P[i, 0, 0] > 0.0:
+                out[i, 0, 0] = -epsilon * P[i, 0, 0]
+        elif dim == 2:
+            sxx = P[i, 0, 0]
+            syy = P[i, 1, 1]
+            sxy = P[i, 0, 1]
+            mean = 0.5 * (sxx + syy)
+            rad = math.sqrt(0.25 * (sxx - syy) ** 2 + sxy * sxy)
+            theta = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
+            cs = math.cos(theta)
+            sn = math.sin(theta)
+            s1 = mean + rad  # along (cs, sn)
+            s2 = mean - rad  # along (-sn, cs)
+            r1 = -epsilon * s1 if s1 > 0.0 else 0.0
+            r2 = -epsilon * s2 if s2 > 0.0 else 0.0
+            out[i, 0, 0] = r1 * cs * cs + r2 * sn * sn
+            out[i, 1, 1] = r1 * sn * sn + r2 * cs * cs
+            out[i, 0, 1] = (r1 - r2) * cs * sn
+            out[i, 1, 0] = out[i, 0, 1]
+        else:
+            A = np.empty((3, 3))
+            V = np.empty((3, 3))
+            for a in range(3):
+                for b in range(3):
+                    A[a, b] = P[i, a, b]
+            _jacobi_eig3(A, V)
+            for k in range(3):
+                s = A[k, k]
+                if s > 0.0:
+                    r = -epsilon * s
+                    for a in range(3):
+                        for b in range(3):
+                            out[i, a, b] += r * V[a, k] * V[b, k]
+
+
+@njit(parallel=True, cache=True)
+def force_pass(kind, dim, nq, offsets, indices,
+               xq, vq, mq, rhoq, hq, cq, Pq, Rq, eq, pq,
+               xn, vn, mn, rhon, hn, cn, Pn, Rn, en, pn,
+               alpha, beta, use_R, n_exp, inv_wdp, xsph_eps, alpha_u,
+               acc, de, xsph, accumulate, as_force):
+    """Momentum, viscous heating and XSPH sums of the first nq query particles.
+
+    Args:
+        kind, dim: kernel code and dimension.
+        nq: number of query particles.
+        offsets, indices: CSR neighbour list of the query particles into the neighbour
+            arrays.
+        xq..Rq: query arrays (position, velocity, mass, density, h, sound speed,
+            P = sigma/rho^2 (N, dim, dim), artificial stress R (N, dim, dim)).
+        xn..Rn: neighbour arrays, same meaning.
+        alpha, beta: artificial viscosity coefficients.
+        use_R: add the artificial stress term.
+        n_exp: exponent n of f_ij^n (integer).
+        inv_wdp: 1 / w(dp / h), the kernel shape at the initial spacing.
+        xsph_eps: XSPH coefficient (0: not computed).
+        alpha_u: artificial conductivity coefficient (0: not computed).
+        acc: (nq, dim) out: acceleration, or force if as_force.
+        de: (nq,) out: viscous heating rate, J/(kg s) (or power, W, if as_force).
+        xsph: (nq, dim) out: XSPH velocity correction (if xsph_eps > 0).
+        accumulate: add to the outputs instead of overwriting them.
+        as_force: multiply the query outputs by the query mass (force, power).
+    """
+    norm = kernel_norm(kind, dim)
+    use_av = alpha > 0.0 or beta > 0.0
+    use_xsph = xsph_eps > 0.0
+    use_cond = alpha_u > 0.0
+    for i in prange(nq):
+        a0 = 0.0
+        a1 = 0.0
+        a2 = 0.0
+        x0 = 0.0
+        x1 = 0.0
+        x2 = 0.0
+        heat = 0.0
+        for k in range(offsets[i], offsets[i + 1]):
+            j = indices[k]
+            d0 = xq[i, 0] - xn[j, 0]
+            d1 = xq[i, 1] - xn[j, 1] if dim >= 2 else 0.0
+            d2 = xq[i, 2] - xn[j, 2] if dim == 3 else 0.0
+            r2 = d0 * d0 + d1 * d1 + d2 * d2
+            hij = 0.5 * (hq[i] + hn[j])
+            q = math.sqrt(r2) / hij
+            if q >= 2.0:
+                continue
+            hd = hij
+            for _ in range(dim + 1):
+                hd *= hij
+            F = norm / hd * dshape_over_q(kind, dim, q)
+            mj = mn[j]
+            # stress term (P_i + P_j) . r_ij
+            t0 = (Pq[i, 0, 0] + Pn[j, 0, 0]) * d0
+            t1 = 0.0
+            t2 = 0.0
+            if dim >= 2:
+                t0 += (Pq[i, 0, 1] + Pn[j, 0, 1]) * d1
+                t1 = (Pq[i, 1, 0] + Pn[j, 1, 0]) * d0 + (Pq[i, 1, 1] + Pn[j, 1, 1]) * d1
+            if dim == 3:
+                t0 += (Pq[i, 0, 2] + Pn[j, 0, 2]) * d2
+                t1 += (Pq[i, 1, 2] + Pn[j, 1, 2]) * d2
+                t2 = ((Pq[i, 2, 0] + Pn[j, 2, 0]) * d0 + (Pq[i, 2, 1] + Pn[j, 2, 1]) * d1
+                      + (Pq[i, 2, 2] + Pn[j, 2, 2]) * d2)
+            if use_R:
+                f = shape(kind, dim, q) * inv_wdp
+                fn = 1.0
+                for _ in range(n_exp):
+                    fn *= f
+                s0 = (Rq[i, 0, 0] + Rn[j, 0, 0]) * d0
+                s1 = 0.0
+                s2 = 0.0
+                if dim >= 2:
+                    s0 += (Rq[i, 0, 1] + Rn[j, 0, 1]) * d1
+                    s1 = (Rq[i, 1, 0] + Rn[j, 1, 0]) * d0 + (Rq[i, 1, 1] + Rn[j, 1, 1]) * d1
+                if dim == 3:
+                    s0 += (Rq[i, 0, 2] + Rn[j, 0, 2]) * d2
+                    s1 += (Rq[i, 1, 2] + Rn[j, 1, 2]) * d2
+                    s2 = ((Rq[i, 2, 0] + Rn[j, 2, 0]) * d0 + (Rq[i, 2, 1] + Rn[j, 2, 1]) * d1
+                          + (Rq[i, 2, 2] + Rn[j, 2, 2]) * d2)
+                t0 += fn * s0
+                t1 += fn * s1
+                t2 += fn * s2
+            vd0 = vq[i, 0] - vn[j, 0]
+            vd1 = vq[i, 1] - vn[j, 1] if dim >= 2 else 0.0
+            vd2 = vq[i, 2] - vn[j, 2] if dim == 3 else 0.0
+            if use_av:
+                vr = vd0 * d0 + vd1 * d1 + vd2 * d2
+                if vr < 0.0:
+                    mu = hij * vr / (r2 + ETA_AV * hij * hij)
+                    visc = ((-alpha * 0.5 * (cq[i] + cn[j]) * mu + beta * mu * mu)
+                            / (0.5 * (rhoq[i] + rhon[j])))
+                    t0 -= visc * d0
+                    t1 -= visc * d1
+                    t2 -= visc * d2
+                    heat += 0.5 * mj * visc * F * vr
+            if use_cond:
+                rhom = 0.5 * (rhoq[i] + rhon[j])
+                vsig = math.sqrt(abs(pq[i] - pn[j]) / rhom)
+                heat += mj * alpha_u * vsig * (eq[i] - en[j]) / rhom * F * math.sqrt(r2)
+            a0 += mj * F * t0
+            a1 += mj * F * t1
+            a2 += mj * F * t2
+            if use_xsph:
+                w = mj / (0.5 * (rhoq[i] + rhon[j])) * norm / (hd / (hij * hij)) * shape(
+                    kind, dim, q)
+                x0 -= w * vd0
+                x1 -= w * vd1
+                x2 -= w * vd2
+        scale = mq[i] if as_force else 1.0
+        if not accumulate:
+            for a in range(dim):
+                acc[i, a] = 0.0
+            de[i] = 0.0
+            if use_xsph:
+                for a in range(dim):
+                    xsph[i, a] = 0.0
+        acc[i, 0] += scale * a0
+        if dim >= 2:
+            acc[i, 1] += scale * a1
+        if dim == 3:
+            acc[i, 2] += scale * a2
+        de[i] += scale * heat
+        if use_xsph:
+            xsph[i, 0] += xsph_eps * x0
+            if dim >= 2:
+                xsph[i, 1] += xsph_eps * x1
+            if dim == 3:
+                xsph[i, 2] += xsph_eps * x2
+
+
+@njit(parallel=True, cache=True)
+def kinematic_pass(kind, dim, nq, offsets, indices, xq, vq, hq,
+                   xn, vn, mn, rhon, hn, full_L, L, drho, accumulate):
+    """Velocity gradient L (if full_L) and continuity density rate of nq query particles.
+
+    Args:
+        kind, dim: kernel code and dimension.
+        nq, offsets, indices: query count and CSR neighbour list.
+        xq, vq, hq: query position, velocity, smoothing length.
+        xn, vn, mn, rhon, hn: neighbour position, velocity, mass, density, h.
+        full_L: compute L; otherwise only drho (fluids need no velocity gradient).
+        L: (nq, 3, 3) out: velocity gradient dv_a/dx_b (entries beyond dim untouched).
+        drho: (nq,) out: density rate, kg/(m^3 s).
+        accumulate: add to the outputs instead of overwriting them.
+    """
+    norm = kernel_norm(kind, dim)
+    for i in prange(nq):
+        g00 = 0.0
+        g01 = 0.0
+        g02 = 0.0
+        g10 = 0.0
+        g11 = 0.0
+        g12 = 0.0
+        g20 = 0.0
+        g21 = 0.0
+        g22 = 0.0
+        dr = 0.0
+        for k in range(offsets[i], offsets[i + 1]):
+            j = indices[k]
+            d0 = xq[i, 0] - xn[j, 0]
+            d1 = xq[i, 1] - xn[j, 1] if dim >= 2 else 0.0
+            d2 = xq[i, 2] - xn[j, 2] if dim == 3 else 0.0
+            r2 = d0 * d0 + d1 * d1 + d2 * d2
+            hij = 0.5 * (hq[i] + hn[j])
+            q = math.sqrt(r2) / hij
+            if q >= 2.0:
+                continue
+            hd = hij
+            for _ in range(dim + 1):
+                hd *= hij
+            F = norm / hd * dshape_over_q(kind, dim, q)
+            u0 = vn[j, 0] - vq[i, 0]
+            u1 = vn[j, 1] - vq[i, 1] if dim >= 2 else 0.0
+            u2 = vn[j, 2] - vq[i, 2] if dim == 3 else 0.0
+            mF = mn[j] * F
+            dr -= mF * (u0 * d0 + u1 * d1 + u2 * d2)
+            if full_L:
+                vF = mF / rhon[j]
+                g00 += vF * u0 * d0
+                g01 += vF * u0 * d1
+                g02 += vF * u0 * d2
+                g10 += vF * u1 * d0
+                g11 += vF * u1 * d1
+                g12 += vF * u1 * d2
+                g20 += vF * u2 * d0
+                g21 += vF * u2 * d1
+                g22 += vF * u2 * d2
+        if not accumulate:
+            drho[i] = 0.0
+        drho[i] += dr
+        if full_L:
+            if not accumulate:
+                for a in range(3):
+                    for b in range(3):
+                        L[i, a, b] = 0.0
+            L[i, 0, 0] += g00
+            if dim >= 2:
+                L[i, 0, 1] += g01
+                L[i, 1, 0] += g10
+                L[i, 1, 1] += g11
+            if dim == 3:
+                L[i, 0, 2] += g02
+                L[i, 1, 2] += g12
+                L[i, 2, 0] += g20
+                L[i, 2, 1] += g21
+                L[i, 2, 2] += g22
+
+
+@njit(parallel=True, cache=True)
+def moment_matrix(kind, dim, n, offsets, indices, x, m, rho, h, out):
+    """out[i] = sum_j (m_j/rho_j) (x_j - x_i) (x) grad_i W_ij (the identity if consistent)."""
+    norm = kernel_norm(kind, dim)
+    for i in prange(n):
+        for a in range(dim):
+            for b in range(dim):
+                out[i, a, b] = 0.0
+        for k in range(offsets[i], offsets[i + 1]):
+            j = indices[k]
+            r2 = 0.0
+            for a in range(dim):
+                r2 += (x[i, a] - x[j, a]) ** 2
+            hij = 0.5 * (h[i] + h[j])
+            F = norm / hij ** (dim + 2) * dshape_over_q(kind, dim, math.sqrt(r2) / hij)
+            vol = m[j] / rho[j]
+            for a in range(dim):
+                for b in range(dim):
+                    out[i, a, b] += vol * (x[j, a] - x[i, a]) * F * (x[i, b] - x[j, b])
+
+
+@njit(parallel=True, cache=True)
+def summation_density(kind, dim, n, offsets, indices, x, m, h, out):
+    """out[i] = sum_j m_j W_ij including the self term (kernel normalisation check)."""
+    norm = kernel_norm(kind, dim)
+    for i in prange(n):
+        s = m[i] * norm / h[i] ** dim * shape(kind, dim, 0.0)
+        for k in range(offsets[i], offsets[i + 1]):
+            j = indices[k]
+            r2 = 0.0
+            for a in range(dim):
+                r2 += (x[i, a] - x[j, a]) ** 2
+            hij = 0.5 * (h[i] + h[j])
+            s += m[j] * norm / hij**dim * shape(kind, dim, math.sqrt(r2) / hij)
+        out[i] = s

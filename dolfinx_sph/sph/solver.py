@@ -1,0 +1,395 @@
+"""SPHSolver: neighbour list, rate passes and the central-difference (leapfrog) step.
+
+One step of length dt, in the same central-difference form as the FE solid (so one dt
+drives both)::
+
+    compute_forces()     a_n from (x_n, sigma_n), viscosity with v_{n-1/2}
+    kick_drift(dt)       v_{n+1/2} = v_{n-1/2} + dt a_n ;  x_{n+1} = x_n + dt v_{n+1/2}
+    update_material(dt)  L, drho/dt from v_{n+1/2} at x_{n+1}; rho, e (volumetric and
+                         viscous work), h; then update_points() -> S, p, c at n+1
+
+``step(dt)`` runs the three in this order; an outer loop interleaves the FE solid and the
+coupling between them (and the MPI layer refreshes ghosts: positions and velocities after
+``kick_drift``, material state after ``update_material``). Stages a scene does not need
+are not run: without strength no velocity gradient is assembled (only the density rate),
+without artificial stress its tensor and pair term are skipped, XSPH and h evolution are
+off unless asked for.
+"""
+
+import logging
+import math
+import time
+
+import numpy as np
+
+from ..materials import eos_update, update_points
+from ..materials.layout import KIND_STRENGTH, P_G, STRENGTH_NONE
+from .equations import (artificial_stress, force_pass, kinematic_pass, stress_over_rho2,
+                        summation_density)
+from .kernels import SUPPORT, kernel_code, shape
+from .neighbours import VerletList, cell_sort_order, cross_pairs, neighbour_pairs
+from .particles import FLAG_FIXED
+
+logger = logging.getLogger(__name__)
+
+#: Courant number of the default time step (Monaghan 1992 uses 0.3 with viscosity).
+DEFAULT_CFL = 0.3
+#: Factor of the acceleration criterion dt <= ACCEL_FACTOR sqrt(h/|a|) (Monaghan 1992).
+ACCEL_FACTOR = 0.25
+#: Default artificial viscosity coefficients (Monaghan 1992 for shocks: 1 and 2).
+DEFAULT_ALPHA = 1.0
+DEFAULT_BETA = 2.0
+#: Two particles of different bodies closer than this fraction of dx at start overlap.
+OVERLAP_FRACTION = 0.5
+
+
+class ArtificialStress:
+    """Monaghan's artificial stress against the tensile instability.
+
+    Args:
+        epsilon: strength (0.3 in Gray, Monaghan & Swift 2001).
+        n: exponent of f_ij = W(r_ij)/W(dp) (4 in the same paper).
+    """
+
+    def __init__(self, *, epsilon=0.3, n=4):
+        if epsilon <= 0.0 or int(n) != n or n < 1:
+            raise ValueError("ArtificialStress: need epsilon > 0 and an integer n >= 1 "
+                             "(e.g. epsilon=0.3, n=4)")
+        self.epsilon = float(epsilon)
+        self.n = int(n)
+
+
+class Sources:
+    """Extra source particles (e.g. FE virtual particles) for one rate evaluation.
+
+    Sources are neighbours of the owned particles but get no rates; the force the owned
+    particles exert on each source is returned as its exact reaction. Sources do not
+    interact with each other.
+
+    Args:
+        x, v: (Ns, dim) position and velocity.
+        m, rho, h, c: (Ns,) mass, density, smoothing length, sound speed.
+        p: (Ns,) pressure; S: (Ns, 3, 3) deviatoric stress (default 0).
+    """
+
+    def __init__(self, x, v, m, rho, h, c, p, S=None):
+        self.x = np.ascontiguousarray(x, dtype=np.float64)
+        n, dim = self.x.shape
+        self.v = np.ascontiguousarray(v, dtype=np.float64).reshape(n, dim)
+        self.m = np.ascontiguousarray(m, dtype=np.float64).reshape(n)
+        self.rho = np.ascontiguousarray(rho, dtype=np.float64).reshape(n)
+        self.h = np.ascontiguousarray(h, dtype=np.float64).reshape(n)
+        self.c = np.ascontiguousarray(c, dtype=np.float64).reshape(n)
+        self.p = np.ascontiguousarray(p, dtype=np.float64).reshape(n)
+        self.S = (np.zeros((n, 3, 3)) if S is None
+                  else np.ascontiguousarray(S, dtype=np.float64).reshape(n, 3, 3))
+        self.e = np.zeros(n)  # conductivity is not applied to source pairs
+        if n and ((self.m <= 0).any() or (self.rho <= 0).any() or (self.h <= 0).any()):
+            raise ValueError("Sources: every source needs m > 0, rho > 0 and h > 0")
+
+    def __len__(self):
+        return self.x.shape[0]
+
+
+class SPHSolver:
+    """Explicit SPH solver on a ParticleSet (serial; ghosts supplied by the MPI layer).
+
+    Args:
+        particles: ParticleSet (owned first, ghosts after).
+        table: dolfinx_sph.materials.MaterialTable the particles' ``mat`` ids refer to.
+        kernel: 'cubic_spline' or 'wendland_c2'.
+        alpha, beta: artificial viscosity coefficients (0, 0 switches it off).
+        artificial_stress: None or ArtificialStress.
+        xsph: XSPH coefficient (0: off; 0.5 is usual).
+        conductivity: artificial conductivity coefficient alpha_u (0: off; 1 for gas
+            shocks, Price 2008). Not applied to pairs with sources.
+        evolve_h: evolve h with density, h = h_0 (rho_0/rho)^(1/d).
+        density: 'continuity' (integrate drho/dt; solids, free surfaces) or 'summation'
+            (rho_i = sum_j m_j W_ij at the new positions; gas dynamics with large density
+            ratios, where a continuity density can run away with evolving h).
+        cfl: Courant number of :meth:`stable_dt`.
+        skin_factor: Verlet skin as a fraction of the largest h.
+        reorder: sort particles by cell at each neighbour-list build (memory locality;
+            owned stay before ghosts, global ids follow their particles).
+        allow_overlap: only warn (instead of raising) when bodies overlap at start.
+
+    Raises:
+        ValueError: on bad particles (see ParticleSet.validate) or overlapping bodies.
+    """
+
+    def __init__(self, particles, table, *, kernel="cubic_spline", alpha=DEFAULT_ALPHA,
+                 beta=DEFAULT_BETA, artificial_stress=None, xsph=0.0, evolve_h=False,
+                 cfl=DEFAULT_CFL, skin_factor=0.3, reorder=True, allow_overlap=False,
+                 density="continuity", conductivity=0.0):
+        particles.validate()
+        if density not in ("continuity", "summation"):
+            raise ValueError(f"SPHSolver: density must be 'continuity' or 'summation', got "
+                             f"{density!r}")
+        self.summation = density == "summation"
+        self.ps = particles
+        self.table = table
+        self.kernel = kernel_code(kernel)
+        self.alpha = float(alpha)
+        self.beta = float(beta)
+        self.art_stress = artificial_stress
+        self.xsph = float(xsph)
+        self.alpha_u = float(conductivity)
+        self.evolve_h = bool(evolve_h)
+        self.cfl = float(cfl)
+        self.reorder = bool(reorder)
+        self.neighbours = VerletList(skin_factor=skin_factor)
+        self.has_strength = bool(
+            (table.kinds[np.unique(particles.mat[: particles.n_owned]), KIND_STRENGTH]
+             != STRENGTH_NONE).any())
+        self.time = 0.0
+        self.n_steps = 0
+        self.last_permutation = None
+        self.timings = {"search": 0.0, "forces": 0.0, "kinematics": 0.0, "material": 0.0}
+        self._check_overlap(allow_overlap)
+        n = particles.n
+        self.acc = np.zeros((particles.n_owned, particles.dim))
+        self._resize(n)
+        # p and c from the EOS at the initial (rho, e)
+        eos_update(table.params, table.kinds, particles.mat, particles.rho, particles.e,
+                   particles.burn, particles.p, particles.c)
+
+    # --- set-up helpers -------------------------------------------------------------
+
+    def _check_overlap(self, allow):
+        ps = self.ps
+        n = ps.n_owned
+        if np.unique(ps.body[:n]).shape[0] < 2:
+            return
+        probe = OVERLAP_FRACTION / SUPPORT * ps.h[:n] / ps.eta
+        off, ind = neighbour_pairs(ps.x[:n], probe)
+        rows = np.repeat(np.arange(n), np.diff(off))
+        count = int((ps.body[rows] != ps.body[ind]).sum()) // 2
+        if count:
+            msg = (f"SPHSolver: {count} particle pairs of different bodies overlap at start "
+                   f"(closer than {OVERLAP_FRACTION} dx); move the bodies apart by at least "
+                   f"one dx or pass allow_overlap=True")
+            if not allow:
+                raise ValueError(msg)
+            logger.warning(msg)
+
+    def _resize(self, n):
+        dim = self.ps.dim
+        no = self.ps.n_owned
+        self._P = np.zeros((n, dim, dim))
+        self._R = np.zeros((n, dim, dim)) if self.art_stress is not None else np.zeros(
+            (1, dim, dim))
+        if self.acc.shape[0] != no:
+            self.acc = np.zeros((no, dim))
+        self._de = np.zeros(no)
+        self._xsph = np.zeros((no, dim)) if self.xsph > 0 else np.zeros((1, dim))
+        self._L = np.zeros((no, 3, 3))
+        self._drho = np.zeros(no)
+
+    def _inv_wdp(self):
+        q0 = 1.0 / self.ps.eta
+        return 1.0 / shape(self.kernel, self.ps.dim, q0)
+
+    def invalidate_neighbours(self):
+        """Force a neighbour-list rebuild (call after ghosts or particles changed)."""
+        self.neighbours.invalidate()
+
+    def _update_neighbours(self, check_drift):
+        """Rebuild the list if needed (the drift check only after particles moved)."""
+        ps = self.ps
+        if ps.n != self._P.shape[0] or ps.n_owned != self.acc.shape[0]:
+            self._resize(ps.n)
+        nb = self.neighbours
+        if nb.offsets is not None and nb.indices is not None and not check_drift \
+                and nb._n_total == ps.n and nb._n_query == ps.n_owned:
+            return
+        if not nb.needs_rebuild(ps.x, ps.h, ps.n_owned):
+            return
+        t0 = time.perf_counter()
+        if self.reorder:
+            order = cell_sort_order(ps.x, ps.h, ps.n_owned,
+                                    skin=self.neighbours.skin_factor * float(ps.h.max()))
+            ps.permute(order)
+            self.acc = np.ascontiguousarray(self.acc[order[: ps.n_owned]])
+            self.last_permutation = order
+        self.neighbours.build(ps.x, ps.h, ps.n_owned)
+        self.timings["search"] += time.perf_counter() - t0
+
+    # --- the three stages -----------------------------------------------------------
+
+    def compute_forces(self, *, sources=None):
+        """Accelerations of the owned particles at the current state (and source reactions).
+
+        Returns:
+            (Ns, dim) force on each source (the exact reaction), or None without sources.
+        """
+        self._update_neighbours(False)
+        ps = self.ps
+        dim = ps.dim
+        t0 = time.perf_counter()
+        stress_over_rho2(dim, ps.n, ps.p, ps.S, ps.rho, self._P)
+        use_R = self.art_stress is not None
+        eps = self.art_stress.epsilon if use_R else 0.0
+        nexp = self.art_stress.n if use_R else 0
+        if use_R:
+            artificial_stress(dim, ps.n, eps, self._P, ps.rho, self._R)
+        inv_wdp = self._inv_wdp()
+        nb = self.neighbours
+        force_pass(self.kernel, dim, ps.n_owned, nb.offsets, nb.indices,
+                   ps.x, ps.v, ps.m, ps.rho, ps.h, ps.c, self._P, self._R, ps.e, ps.p,
+                   ps.x, ps.v, ps.m, ps.rho, ps.h, ps.c, self._P, self._R, ps.e, ps.p,
+                   self.alpha, self.beta, use_R, nexp, inv_wdp, self.xsph, self.alpha_u,
+                   self.acc, self._de, self._xsph, False, False)
+        reaction = None
+        if sources is not None and len(sources):
+            reaction = self._source_forces(sources, use_R, eps, nexp, inv_wdp)
+        self.timings["forces"] += time.perf_counter() - t0
+        return reaction
+
+    def _source_arrays(self, sources, use_R, eps):
+        dim = self.ps.dim
+        ns = len(sources)
+        Ps = np.zeros((ns, dim, dim))
+        stress_over_rho2(dim, ns, sources.p, sources.S, sources.rho, Ps)
+        Rs = np.zeros((ns, dim, dim)) if use_R else np.zeros((1, dim, dim))
+        if use_R:
+            artificial_stress(dim, ns, eps, Ps, sources.rho, Rs)
+        return Ps, Rs
+
+    def _source_forces(self, s, use_R, eps, nexp, inv_wdp):
+        ps = self.ps
+        dim = ps.dim
+        no = ps.n_owned
+        Ps, Rs = self._source_arrays(s, use_R, eps)
+        # owned <- sources
+        off, ind = cross_pairs(ps.x[:no], ps.h[:no], s.x[:, :dim], s.h)
+        force_pass(self.kernel, dim, no, off, ind,
+                   ps.x, ps.v, ps.m, ps.rho, ps.h, ps.c, self._P, self._R, ps.e, ps.p,
+                   s.x, s.v, s.m, s.rho, s.h, s.c, Ps, Rs, s.e, s.p,
+                   self.alpha, self.beta, use_R, nexp, inv_wdp, self.xsph, 0.0,
+                   self.acc, self._de, self._xsph, True, False)
+        # sources <- owned (reaction)
+        off, ind = cross_pairs(s.x[:, :dim], s.h, ps.x[:no], ps.h[:no])
+        force = np.zeros((len(s), dim))
+        heat = np.zeros(len(s))
+        force_pass(self.kernel, dim, len(s), off, ind,
+                   s.x, s.v, s.m, s.rho, s.h, s.c, Ps, Rs, s.e, s.p,
+                   ps.x, ps.v, ps.m, ps.rho, ps.h, ps.c, self._P, self._R, ps.e, ps.p,
+                   self.alpha, self.beta, use_R, nexp, inv_wdp, 0.0, 0.0,
+                   force, heat, np.zeros((1, dim)), False, True)
+        return force
+
+    def kick_drift(self, dt):
+        """v += dt a (free particles); x += dt v (+ XSPH correction); owned particles only."""
+        ps = self.ps
+        no = ps.n_owned
+        free = (ps.flags[:no] & FLAG_FIXED) == 0
+        ps.v[:no][free] += dt * self.acc[free]
+        if self.xsph > 0.0:
+            ps.x[:no] += dt * (ps.v[:no] + np.where(free[:, None], self._xsph, 0.0))
+        else:
+            ps.x[:no] += dt * ps.v[:no]
+        ps.e[:no] += dt * self._de
+        self.time += dt
+
+    def update_material(self, dt, *, sources=None):
+        """Density, energy, h and the constitutive update of the owned particles over dt.
+
+        Uses the current velocities (v_{n+1/2}) at the current positions (x_{n+1}).
+        """
+        self._update_neighbours(True)
+        ps = self.ps
+        dim = ps.dim
+        no = ps.n_owned
+        t0 = time.perf_counter()
+        nb = self.neighbours
+        kinematic_pass(self.kernel, dim, no, nb.offsets, nb.indices, ps.x, ps.v, ps.h,
+                       ps.x, ps.v, ps.m, ps.rho, ps.h, self.has_strength, self._L,
+                       self._drho, False)
+        if sources is not None and len(sources):
+            off, ind = cross_pairs(ps.x[:no], ps.h[:no], sources.x[:, :dim], sources.h)
+            kinematic_pass(self.kernel, dim, no, off, ind, ps.x, ps.v, ps.h,
+                           sources.x, sources.v, sources.m, sources.rho, sources.h,
+                           self.has_strength, self._L, self._drho, True)
+        self.timings["kinematics"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        rho = ps.rho[:no]
+        # volumetric work with the start-of-step pressure: de = p/rho^2 drho
+        ps.e[:no] += dt * ps.p[:no] / (rho * rho) * self._drho
+        if self.summation:
+            rho_new = np.empty(no)
+            summation_density(self.kernel, dim, no, nb.offsets, nb.indices, ps.x, ps.m, ps.h,
+                              rho_new)
+        else:
+            rho_new = rho + dt * self._drho
+        if self.evolve_h:
+            ps.h[:no] *= (rho / rho_new) ** (1.0 / dim)
+        rho[:] = rho_new
+        if (rho <= 0.0).any():
+            bad = int((rho <= 0.0).sum())
+            raise FloatingPointError(f"SPHSolver: {bad} particles reached density <= 0 at "
+                                     f"t = {self.time:g} s; reduce the time step (cfl) or "
+                                     f"raise the artificial viscosity")
+        update_points(self.table.params, self.table.kinds, ps.mat[:no], self._L, dt,
+                      *ps.material_arrays(no))
+        self.n_steps += 1
+        self.timings["material"] += time.perf_counter() - t0
+
+    def step(self, dt=None):
+        """One full step (forces, kick-drift, material update); returns the dt used."""
+        if dt is None:
+            dt = self.stable_dt()
+        self.compute_forces()
+        self.kick_drift(dt)
+        self.update_material(dt)
+        return dt
+
+    def run(self, t_end, *, callback=None, max_steps=10**8):
+        """Step until time t_end; callback(solver) after each step. Returns step count."""
+        steps = 0
+        while self.time < t_end * (1.0 - 1e-12) and steps < max_steps:
+            dt = min(self.stable_dt(), t_end - self.time)
+            self.step(dt)
+            steps += 1
+            if callback is not None:
+                callback(self)
+        return steps
+
+    # --- diagnostics ----------------------------------------------------------------
+
+    def stable_dt(self):
+        """cfl * min(h/(c_L + |v|)) and ACCEL_FACTOR sqrt(h/|a|) over owned particles.
+
+        c_L = sqrt(c^2 + 4G/(3 rho)) is the longitudinal wave speed. (Serial: the MPI
+        layer takes the minimum over ranks.)
+        """
+        ps = self.ps
+        no = ps.n_owned
+        G = self.table.params[ps.mat[:no], P_G]
+        cl = np.sqrt(ps.c[:no] ** 2 + 4.0 * G / (3.0 * ps.rho[:no]))
+        speed = cl + np.linalg.norm(ps.v[:no], axis=1)
+        dt = self.cfl * float(np.min(ps.h[:no] / np.maximum(speed, 1e-300)))
+        amax = np.linalg.norm(self.acc, axis=1) if no else np.zeros(0)
+        pos = amax > 0.0
+        if pos.any():
+            dt = min(dt, ACCEL_FACTOR * float(np.min(np.sqrt(ps.h[:no][pos] / amax[pos]))))
+        if not math.isfinite(dt) or dt <= 0.0:
+            raise FloatingPointError(f"SPHSolver: time step {dt!r} is not positive and "
+                                     f"finite; check for NaN particle states")
+        return dt
+
+    def kinetic_energy(self):
+        """Sum of m |v|^2 / 2 over owned particles, J (per metre depth in 2-D)."""
+        ps = self.ps
+        no = ps.n_owned
+        return 0.5 * float(np.sum(ps.m[:no] * np.sum(ps.v[:no] ** 2, axis=1)))
+
+    def internal_energy(self):
+        """Sum of m e over owned particles, J."""
+        ps = self.ps
+        return float(np.sum(ps.m[: ps.n_owned] * ps.e[: ps.n_owned]))
+
+    def momentum(self):
+        """Total linear momentum of the owned particles, (dim,) kg m/s."""
+        ps = self.ps
+        no = ps.n_owned
+        return (ps.m[:no, None] * ps.v[:no]).sum(axis=0)

@@ -1,0 +1,72 @@
+"""SPH solids: elastic wave speed, free two-body collision, colliding rubber rings."""
+
+import numpy as np
+import pytest
+
+from dolfinx_sph.sph import Sources
+from dolfinx_sph.sph.problems import elastic_bar_1d, two_blocks_2d
+
+
+def test_elastic_wave_speed_in_bar():
+    setup = elastic_bar_1d(n=100)
+    solver = setup.solver()
+    ps = solver.ps
+    probes = (0.3, 0.7)
+    bar = ps.flags == 0
+    gids = [int(ps.gid[bar][np.argmin(np.abs(ps.x[bar, 0] - q))]) for q in probes]
+    x0 = [float(ps.x[ps.gid == g, 0][0]) for g in gids]
+    arrival = {}
+
+    def record(sol):
+        for g in gids:
+            i = np.nonzero(sol.ps.gid == g)[0][0]
+            if g not in arrival and sol.ps.v[i, 0] >= 0.5 * setup.info["v_piston"]:
+                arrival[g] = sol.time
+
+    solver.run(setup.t_end, callback=record)
+    speed = (x0[1] - x0[0]) / (arrival[gids[1]] - arrival[gids[0]])
+    assert speed == pytest.approx(setup.info["c_p"], rel=0.02)
+
+
+def test_two_body_collision_conserves_momentum_and_energy():
+    setup = two_blocks_2d(n=10)
+    solver = setup.solver()
+    p0 = solver.momentum()
+    scale = float(np.sum(solver.ps.m * np.linalg.norm(solver.ps.v, axis=1)))
+    e0 = solver.kinetic_energy() + solver.internal_energy()
+    solver.run(setup.t_end)
+    ps = solver.ps
+    assert np.abs(solver.momentum() - p0).max() <= 1e-12 * scale
+    e1 = solver.kinetic_energy() + solver.internal_energy()
+    assert abs(e1 - e0) <= 0.01 * e0
+    # the blocks met and bounced: each one's mean velocity changed sign
+    v = [ps.v[ps.body == b, 0].mean() for b in (0, 1)]
+    assert v[0] < 0.0 < v[1]
+
+
+def test_source_particles_get_exact_reaction():
+    """Half of a block given as sources: forces on owned + reactions on sources sum to 0."""
+    setup = two_blocks_2d(n=8, gap_dx=0.0)
+    full = setup.solver()
+    ps = full.ps
+    ps.v[:, 1] = 0.3 * np.sin(300.0 * ps.x[:, 0])  # some shear and compression
+    ps.rho[:] *= 1.0 + 0.01 * np.cos(400.0 * ps.x[:, 1])
+    from dolfinx_sph.materials import eos_update
+    eos_update(setup.table.params, setup.table.kinds, ps.mat, ps.rho, ps.e, ps.burn, ps.p,
+               ps.c)
+    src = ps.body == 1
+    real = ps.select(~src)
+    sources = Sources(ps.x[src], ps.v[src], ps.m[src], ps.rho[src], ps.h[src], ps.c[src],
+                      ps.p[src], ps.S[src])
+    solver = type(full)(real, setup.table, alpha=1.0, beta=2.0)
+    solver.ps.p[:] = ps.p[~src]
+    reaction = solver.compute_forces(sources=sources)
+    f_real = solver.ps.m[:, None] * solver.acc
+    total = f_real.sum(axis=0) + reaction.sum(axis=0)
+    assert np.abs(total).max() <= 1e-12 * np.abs(f_real).sum()
+    # the owned particles feel the same force as with the sources as real neighbours
+    full.compute_forces()
+    f_full = full.ps.m[:, None] * full.acc
+    by_gid = {int(g): k for k, g in enumerate(full.ps.gid)}
+    idx = [by_gid[int(g)] for g in solver.ps.gid]
+    assert np.allclose(f_real, f_full[idx], rtol=1e-10, atol=1e-12 * np.abs(f_full).max())
