@@ -7,7 +7,6 @@ from mpi4py import MPI
 import dolfinx.mesh
 
 from dolfinx_sph import ExplicitSolid, Simulation, tag_boundary_facets
-from dolfinx_sph.fe import kernels
 from dolfinx_sph.materials import J2, LinearEOS, Material, elastic
 
 RHO, E, NU = 2700.0, 70e9, 0.33  # aluminium, verification.md section 2
@@ -222,9 +221,9 @@ def test_numba_force_matches_ufl_assembly(cell):
     solid.compute_internal_force()
     ufl_force = solid.f_int[:solid.num_owned_nodes].copy()
     fast = np.zeros_like(solid.f_int)
-    kernels.internal_force(solid.x, solid.v, solid.cells, solid._dN, solid._weight,
-                           solid.state.S, solid.state.p + solid.q, np.zeros(0),
-                           np.zeros((0, 0)), fast, np.zeros((0, solid.gdim)))
+    solid.kernels.internal_force(solid.x, solid.v, solid.cells, solid.state.S,
+                                 solid.state.p + solid.q, np.zeros(0), fast,
+                                 np.zeros((0, solid.gdim)))
     solid.f_int[:] = fast
     from dolfinx_sph import _compat
     _compat.scatter_reverse_add(solid._force)

@@ -1,10 +1,16 @@
 """numba kernels of the explicit FE solid on plain arrays (one quadrature point per cell).
 
-All kernels take the nodal coordinates ``x`` (num_nodes, gdim), the cell-to-node table
-``cells`` (num_cells, nodes_per_cell) and the reference shape-function gradients at the cell
-centre ``dN`` (nodes_per_cell, tdim). Only simplices (P1) and tensor-product cells (Q1) are
-supported; their reference vertex order is DOLFINx's (lexicographic for quads/hexes).
+Cell kernels take the nodal coordinates ``x`` (num_nodes, gdim) and the cell-to-node table
+``cells`` (num_cells, nodes_per_cell). They are built per cell type by :func:`cell_kernels`
+with the dimension, the vertex count, the reference gradients and the hourglass vectors as
+compile-time constants, so that the small loops unroll and the zero entries of the reference
+gradients fold away (about three times faster than one generic kernel). Only simplices (P1)
+and tensor-product cells (Q1) are supported; their reference vertex order is DOLFINx's
+(lexicographic for quads/hexes).
 """
+
+import functools
+import types
 
 import numba
 import numpy as np
@@ -61,66 +67,6 @@ def hourglass_base_vectors(cell_name):
                      signs[:, 0] * signs[:, 2], signs[:, 0] * signs[:, 1] * signs[:, 2]])
 
 
-@numba.njit(cache=True, inline="always")
-def _jacobian_inverse(x, nodes, dN, J, Jinv):
-    """Fill J and Jinv with the Jacobian and its inverse at the centre; return det J."""
-    gdim = dN.shape[1]
-    for i in range(gdim):
-        for k in range(gdim):
-            J[i, k] = 0.0
-    for a in range(nodes.shape[0]):
-        for i in range(gdim):
-            xi = x[nodes[a], i]
-            for k in range(gdim):
-                J[i, k] += xi * dN[a, k]
-    if gdim == 2:
-        det = J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]
-        inv = 1.0 / det
-        Jinv[0, 0] = J[1, 1] * inv
-        Jinv[0, 1] = -J[0, 1] * inv
-        Jinv[1, 0] = -J[1, 0] * inv
-        Jinv[1, 1] = J[0, 0] * inv
-        return det
-    c00 = J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1]
-    c01 = J[1, 2] * J[2, 0] - J[1, 0] * J[2, 2]
-    c02 = J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]
-    det = J[0, 0] * c00 + J[0, 1] * c01 + J[0, 2] * c02
-    inv = 1.0 / det
-    Jinv[0, 0] = c00 * inv
-    Jinv[1, 0] = c01 * inv
-    Jinv[2, 0] = c02 * inv
-    Jinv[0, 1] = (J[0, 2] * J[2, 1] - J[0, 1] * J[2, 2]) * inv
-    Jinv[1, 1] = (J[0, 0] * J[2, 2] - J[0, 2] * J[2, 0]) * inv
-    Jinv[2, 1] = (J[0, 1] * J[2, 0] - J[0, 0] * J[2, 1]) * inv
-    Jinv[0, 2] = (J[0, 1] * J[1, 2] - J[0, 2] * J[1, 1]) * inv
-    Jinv[1, 2] = (J[0, 2] * J[1, 0] - J[0, 0] * J[1, 2]) * inv
-    Jinv[2, 2] = (J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]) * inv
-    return det
-
-
-@numba.njit(cache=True, inline="always")
-def _spatial_gradients(dN, Jinv, b):
-    """b[a, i] = dN_a/dx_i = sum_k dN_a/dxi_k Jinv[k, i]."""
-    gdim = dN.shape[1]
-    for a in range(dN.shape[0]):
-        for i in range(gdim):
-            s = 0.0
-            for k in range(gdim):
-                s += dN[a, k] * Jinv[k, i]
-            b[a, i] = s
-
-
-@numba.njit(cache=True)
-def signed_volumes(x, cells, dN, weight):
-    """One-point (centre) volume of every cell, signed by the orientation of its vertices."""
-    out = np.empty(cells.shape[0])
-    J = np.zeros((3, 3))
-    Jinv = np.zeros((3, 3))
-    for c in range(cells.shape[0]):
-        out[c] = weight * _jacobian_inverse(x, cells[c], dN, J, Jinv)
-    return out
-
-
 @numba.njit(cache=True)
 def corner_jacobian_signs_agree(x, cells):
     """For quads/hexes: True per cell where det J has one sign at every vertex.
@@ -152,194 +98,289 @@ def corner_jacobian_signs_agree(x, cells):
     return ok
 
 
-@numba.njit(cache=True, inline="always")
-def _add_stress_divergence(nodes, b, vol, S, c, pressure, f):
-    """f[a, i] += V sum_j (S_ij - pressure delta_ij) dN_a/dx_j for the nodes of cell c."""
-    gdim = b.shape[1]
-    for a in range(nodes.shape[0]):
-        for i in range(gdim):
-            s = -pressure * b[a, i]
-            for j in range(gdim):
-                s += S[c, i, j] * b[a, j]
-            f[nodes[a], i] += vol * s
-
-
-@numba.njit(cache=True, inline="always")
-def _add_hourglass(x, v, nodes, b, base, coefficient, f, f_hg, gamma):
-    """Flanagan-Belytschko viscous hourglass force of one cell, added to f and f_hg.
-
-    The hourglass shape vectors gamma = h - (h . x_j) b_j are orthogonal to every linear
-    velocity field, so rigid motion and uniform strain feel no hourglass force. The force
-    has the sign convention of the internal force (acceleration = (f_ext - f) / m).
-    """
-    gdim = b.shape[1]
-    nv = nodes.shape[0]
-    for m in range(base.shape[0]):
-        hx0 = 0.0
-        hx1 = 0.0
-        hx2 = 0.0
-        for a in range(nv):
-            hx0 += base[m, a] * x[nodes[a], 0]
-            hx1 += base[m, a] * x[nodes[a], 1]
-            if gdim == 3:
-                hx2 += base[m, a] * x[nodes[a], 2]
-        for a in range(nv):
-            g = base[m, a] - hx0 * b[a, 0] - hx1 * b[a, 1]
-            if gdim == 3:
-                g -= hx2 * b[a, 2]
-            gamma[a] = g
-        for i in range(gdim):
-            qh = 0.0
-            for a in range(nv):
-                qh += gamma[a] * v[nodes[a], i]
-            for a in range(nv):
-                fa = coefficient * qh * gamma[a]
-                f[nodes[a], i] += fa
-                f_hg[nodes[a], i] += fa
-
-
-@numba.njit(cache=True)
-def internal_force(x, v, cells, dN, weight, S, pressure, hourglass_coefficient, base, f, f_hg):
-    """Internal force of every cell at the current geometry, added to f.
-
-    Args:
-        x: Nodal coordinates of the current geometry.
-        v: Nodal velocities (read by the hourglass control only).
-        cells: Cell-to-node table.
-        dN: Reference gradients at the centre.
-        weight: Reference cell volume.
-        S: Deviatoric stress per cell (num_cells, 3, 3).
-        pressure: Pressure plus bulk viscosity per cell; NaN marks an eroded cell.
-        hourglass_coefficient: Per-cell viscous hourglass coefficient, kg/s (read only
-            when ``base`` has modes).
-        base: Hourglass base vectors (num_modes, nodes_per_cell).
-        f: Nodal force (num_nodes, gdim), added to.
-        f_hg: Nodal hourglass force, added to (its work is accounted separately).
-    """
-    gdim = dN.shape[1]
-    nv = cells.shape[1]
-    J = np.zeros((3, 3))
-    Jinv = np.zeros((3, 3))
-    b = np.empty((nv, gdim))
-    gamma = np.empty(nv)
-    for c in range(cells.shape[0]):
-        if np.isnan(pressure[c]):
-            continue
-        nodes = cells[c]
-        vol = abs(weight * _jacobian_inverse(x, nodes, dN, J, Jinv))
-        _spatial_gradients(dN, Jinv, b)
-        _add_stress_divergence(nodes, b, vol, S, c, pressure[c], f)
-        if base.shape[0]:
-            _add_hourglass(x, v, nodes, b, base, hourglass_coefficient[c], f, f_hg, gamma)
-
-
-# Not cached: numba's cache does not see edits of the material kernels it calls.
-@numba.njit
-def cell_pass(x_old, x, v, cells, dN, weight, orientation, volume, cell_mass,
-              params, kinds, mat, rho, e, S, p, c, eps_p, T, damage, burn, q, L, eroded,
-              bulk_quad, bulk_lin, hourglass, base, dt, energy_dependent_eos, compute_force,
-              f, f_hg):
-    """One fused pass over the cells: kinematics, constitutive update, next internal force.
-
-    Per cell: the velocity gradient at the mid-step geometry (x_old + x) / 2, the volume at
-    the new geometry, density, bulk viscosity, trapezoidal pressure work, the shared
-    material update, erosion of failed cells, the cell's stable step, then (if
-    ``compute_force``) the internal and hourglass forces at the new state, which the next
-    step uses.
+@functools.lru_cache(maxsize=None)
+def cell_kernels(cell_name):
+    """The njit cell kernels of one cell type, compiled on first use.
 
     Returns:
-        (num_inverted, first_inverted, internal_energy_before, eroded_energy,
-         num_eroded, dt_stable), dt_stable before any CFL factor.
+        A namespace with ``signed_volumes``, ``critical_lengths``, ``internal_force`` and
+        ``cell_pass`` (see their docstrings).
     """
-    gdim = dN.shape[1]
-    nv = cells.shape[1]
-    J = np.zeros((3, 3))
-    Jinv = np.zeros((3, 3))
-    b = np.empty((nv, gdim))
-    gamma = np.empty(nv)
-    Q = np.empty((3, 3))
-    Dd = np.empty((3, 3))
-    St = np.empty((3, 3))
-    x_mid = np.empty((nv, gdim))
-    local = np.arange(nv)
-    inverted = 0
-    first_inverted = -1
-    internal_before = 0.0
-    eroded_energy = 0.0
-    num_eroded = 0
-    dt_stable = np.inf
-    exponent = (gdim - 1.0) / gdim
-    hourglass_scale = hourglass / 2.0 ** (gdim - 1)
-    for cell in range(cells.shape[0]):
-        if eroded[cell]:
-            continue
-        nodes = cells[cell]
-        mass = cell_mass[cell]
-        internal_before += mass * e[cell]
-        for a in range(nv):
-            for i in range(gdim):
-                x_mid[a, i] = 0.5 * (x_old[nodes[a], i] + x[nodes[a], i])
-        _jacobian_inverse(x_mid, local, dN, J, Jinv)
-        _spatial_gradients(dN, Jinv, b)
-        for i in range(3):
-            for j in range(3):
-                L[cell, i, j] = 0.0
-        for a in range(nv):
-            for i in range(gdim):
-                va = v[nodes[a], i]
-                for j in range(gdim):
-                    L[cell, i, j] += va * b[a, j]
-        vol = weight * _jacobian_inverse(x, nodes, dN, J, Jinv) * orientation[cell]
-        if not vol > 0.0:
-            inverted += 1
-            if first_inverted < 0:
-                first_inverted = cell
-            continue
-        dV = vol - volume[cell]
-        volume[cell] = vol
-        rho[cell] = mass / vol
-        trace = L[cell, 0, 0] + L[cell, 1, 1] + L[cell, 2, 2]
-        length = vol ** (1.0 / gdim)
-        qc = 0.0
-        if trace < 0.0:
-            qc = rho[cell] * length * (bulk_quad * length * trace * trace
-                                       - bulk_lin * c[cell] * trace)
-        q[cell] = qc
-        p_old = p[cell]
-        e[cell] -= (p_old + qc) * dV / mass
-        update_point(params, kinds, cell, L, dt, rho, e, S, p, c, eps_p, T, damage, burn,
-                     mat, Q, Dd, St)
-        # Trapezoidal pressure work: correct the predictor with the new pressure.
-        e[cell] -= 0.5 * (p[cell] - p_old) * dV / mass
-        m = mat[cell]
-        failed = kinds[m, KIND_FAILURE] != FAILURE_NONE and damage[cell] >= 1.0
-        if energy_dependent_eos:
-            p[cell], c[cell] = eos_pressure_sound_speed(params, kinds, m, rho[cell], e[cell],
-                                                        burn[cell])
-            if failed and p[cell] < 0.0:
-                p[cell] = 0.0
-        if failed:
-            eroded[cell] = True
-            eroded_energy += mass * e[cell]
-            num_eroded += 1
-            continue
-        _spatial_gradients(dN, Jinv, b)
-        c_long = np.sqrt(c[cell] ** 2 + 4.0 * params[m, P_G] / (3.0 * rho[cell]))
-        grad2 = 0.0
-        for a in range(nv):
-            for i in range(gdim):
-                grad2 += b[a, i] * b[a, i]
-        crit = 2.0 / np.sqrt(nv * grad2)
-        damp = bulk_lin * c_long + bulk_quad * crit * max(-trace, 0.0)
-        dt_cell = crit / (damp + np.sqrt(damp * damp + c_long * c_long))
-        if dt_cell < dt_stable:
-            dt_stable = dt_cell
-        if compute_force:
-            _add_stress_divergence(nodes, b, vol, S, cell, p[cell] + qc, f)
-            if base.shape[0]:
-                coefficient = hourglass_scale * rho[cell] * c_long * vol ** exponent
-                _add_hourglass(x, v, nodes, b, base, coefficient, f, f_hg, gamma)
-    return inverted, first_inverted, internal_before, eroded_energy, num_eroded, dt_stable
+    DN = reference_gradients(cell_name)
+    WEIGHT = reference_volume(cell_name)
+    BASE = hourglass_base_vectors(cell_name)
+    GDIM = DN.shape[1]
+    NV = DN.shape[0]
+    NMODE = BASE.shape[0] if BASE.size else 0
+    EXPONENT = (GDIM - 1.0) / GDIM
+    HOURGLASS_SCALE = 1.0 / 2.0 ** (GDIM - 1)
+
+    @numba.njit
+    def jacobian(x, nodes, J, Jinv):
+        """Fill J and its inverse Jinv at the cell centre; return det J."""
+        for i in range(GDIM):
+            for k in range(GDIM):
+                J[i, k] = 0.0
+        for a in range(NV):
+            for i in range(GDIM):
+                xi = x[nodes[a], i]
+                for k in range(GDIM):
+                    J[i, k] += xi * DN[a, k]
+        if GDIM == 2:
+            det = J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]
+            inv = 1.0 / det
+            Jinv[0, 0] = J[1, 1] * inv
+            Jinv[0, 1] = -J[0, 1] * inv
+            Jinv[1, 0] = -J[1, 0] * inv
+            Jinv[1, 1] = J[0, 0] * inv
+            return det
+        c00 = J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1]
+        c01 = J[1, 2] * J[2, 0] - J[1, 0] * J[2, 2]
+        c02 = J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]
+        det = J[0, 0] * c00 + J[0, 1] * c01 + J[0, 2] * c02
+        inv = 1.0 / det
+        Jinv[0, 0] = c00 * inv
+        Jinv[1, 0] = c01 * inv
+        Jinv[2, 0] = c02 * inv
+        Jinv[0, 1] = (J[0, 2] * J[2, 1] - J[0, 1] * J[2, 2]) * inv
+        Jinv[1, 1] = (J[0, 0] * J[2, 2] - J[0, 2] * J[2, 0]) * inv
+        Jinv[2, 1] = (J[0, 1] * J[2, 0] - J[0, 0] * J[2, 1]) * inv
+        Jinv[0, 2] = (J[0, 1] * J[1, 2] - J[0, 2] * J[1, 1]) * inv
+        Jinv[1, 2] = (J[0, 2] * J[1, 0] - J[0, 0] * J[1, 2]) * inv
+        Jinv[2, 2] = (J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]) * inv
+        return det
+
+    @numba.njit
+    def gradients(Jinv, b):
+        """b[a, i] = dN_a/dx_i = sum_k dN_a/dxi_k Jinv[k, i]."""
+        for a in range(NV):
+            for i in range(GDIM):
+                s = 0.0
+                for k in range(GDIM):
+                    s += DN[a, k] * Jinv[k, i]
+                b[a, i] = s
+
+    @numba.njit
+    def add_stress_divergence(nodes, b, vol, S, c, pressure, f):
+        """f[a, i] += V sum_j (S_ij - pressure delta_ij) dN_a/dx_j for the nodes of cell c."""
+        for a in range(NV):
+            for i in range(GDIM):
+                s = -pressure * b[a, i]
+                for j in range(GDIM):
+                    s += S[c, i, j] * b[a, j]
+                f[nodes[a], i] += vol * s
+
+    @numba.njit
+    def add_hourglass(x, v, nodes, b, coefficient, f, f_hg, gamma, hx, local_force):
+        """Flanagan-Belytschko viscous hourglass force of one cell, added to f and f_hg.
+
+        The hourglass shape vectors gamma = h - (h . x_j) b_j are orthogonal to every
+        linear velocity field, so rigid motion and uniform strain feel no hourglass force.
+        The force has the sign convention of the internal force (a = (f_ext - f) / m).
+        """
+        for a in range(NV):
+            for i in range(GDIM):
+                local_force[a, i] = 0.0
+        for m in range(NMODE):
+            for j in range(GDIM):
+                hx[j] = 0.0
+            for a in range(NV):
+                for j in range(GDIM):
+                    hx[j] += BASE[m, a] * x[nodes[a], j]
+            for a in range(NV):
+                g = BASE[m, a]
+                for j in range(GDIM):
+                    g -= hx[j] * b[a, j]
+                gamma[a] = g
+            for i in range(GDIM):
+                qh = 0.0
+                for a in range(NV):
+                    qh += gamma[a] * v[nodes[a], i]
+                qh *= coefficient
+                for a in range(NV):
+                    local_force[a, i] += qh * gamma[a]
+        for a in range(NV):
+            for i in range(GDIM):
+                f[nodes[a], i] += local_force[a, i]
+                f_hg[nodes[a], i] += local_force[a, i]
+
+    @numba.njit
+    def signed_volumes(x, cells):
+        """One-point (centre) volume of every cell, signed by its vertex orientation."""
+        out = np.empty(cells.shape[0])
+        J = np.empty((GDIM, GDIM))
+        Jinv = np.empty((GDIM, GDIM))
+        for c in range(cells.shape[0]):
+            out[c] = WEIGHT * jacobian(x, cells[c], J, Jinv)
+        return out
+
+    @numba.njit
+    def critical_lengths(x, cells):
+        """Element-eigenvalue length per cell: dt_crit = length / c for lumped P1/Q1.
+
+        For a one-point cell with lumped nodal masses rho V / n the largest eigenvalue is
+        bounded by c^2 n sum_a |grad N_a|^2, so 2 / sqrt(n sum_a |grad N_a|^2) gives a stable
+        step for every shape (exact for a 1-D element, a / sqrt(2) for a square, a / sqrt(3)
+        for a cube).
+        """
+        J = np.empty((GDIM, GDIM))
+        Jinv = np.empty((GDIM, GDIM))
+        b = np.empty((NV, GDIM))
+        out = np.empty(cells.shape[0])
+        for c in range(cells.shape[0]):
+            jacobian(x, cells[c], J, Jinv)
+            gradients(Jinv, b)
+            s = 0.0
+            for a in range(NV):
+                for i in range(GDIM):
+                    s += b[a, i] * b[a, i]
+            out[c] = 2.0 / np.sqrt(NV * s)
+        return out
+
+    @numba.njit
+    def internal_force(x, v, cells, S, pressure, hourglass_coefficient, f, f_hg):
+        """Internal force of every cell at the current geometry, added to f.
+
+        Args:
+            x: Nodal coordinates of the current geometry.
+            v: Nodal velocities (read by the hourglass control only).
+            cells: Cell-to-node table.
+            S: Deviatoric stress per cell (num_cells, 3, 3).
+            pressure: Pressure plus bulk viscosity per cell; NaN marks an eroded cell.
+            hourglass_coefficient: Per-cell viscous hourglass coefficient, kg/s; empty
+                switches the hourglass control off.
+            f: Nodal force (num_nodes, gdim), added to.
+            f_hg: Nodal hourglass force, added to (its work is accounted separately).
+        """
+        J = np.empty((GDIM, GDIM))
+        Jinv = np.empty((GDIM, GDIM))
+        b = np.empty((NV, GDIM))
+        gamma = np.empty(NV)
+        hx = np.empty(GDIM)
+        local_force = np.empty((NV, GDIM))
+        hourglass = hourglass_coefficient.shape[0] > 0
+        for c in range(cells.shape[0]):
+            if np.isnan(pressure[c]):
+                continue
+            nodes = cells[c]
+            vol = abs(WEIGHT * jacobian(x, nodes, J, Jinv))
+            gradients(Jinv, b)
+            add_stress_divergence(nodes, b, vol, S, c, pressure[c], f)
+            if hourglass:
+                add_hourglass(x, v, nodes, b, hourglass_coefficient[c], f, f_hg, gamma, hx,
+                              local_force)
+
+    @numba.njit
+    def cell_pass(x_old, x, v, cells, orientation, volume, cell_mass, params, kinds, mat, rho,
+                  e, S, p, c, eps_p, T, damage, burn, q, L, eroded, bulk_quad, bulk_lin,
+                  hourglass, dt, energy_dependent_eos, compute_force, f, f_hg):
+        """One fused pass over the cells: kinematics, constitutive update, next force.
+
+        Per cell: the velocity gradient at the mid-step geometry (x_old + x) / 2, the volume
+        at the new geometry, density, bulk viscosity, trapezoidal pressure work, the shared
+        material update, erosion of failed cells, the cell's stable step, then (if
+        ``compute_force``) the internal and hourglass forces at the new state, which the
+        next step uses.
+
+        Returns:
+            (num_inverted, first_inverted, internal_energy_before, eroded_energy,
+             num_eroded, dt_stable), dt_stable before any CFL factor.
+        """
+        J = np.empty((GDIM, GDIM))
+        Jinv = np.empty((GDIM, GDIM))
+        b = np.empty((NV, GDIM))
+        gamma = np.empty(NV)
+        hx = np.empty(GDIM)
+        local_force = np.empty((NV, GDIM))
+        Q = np.empty((3, 3))
+        Dd = np.empty((3, 3))
+        St = np.empty((3, 3))
+        x_mid = np.empty((NV, GDIM))
+        local = np.arange(NV)
+        inverted = 0
+        first_inverted = -1
+        internal_before = 0.0
+        eroded_energy = 0.0
+        num_eroded = 0
+        dt_stable = np.inf
+        with_hourglass = hourglass > 0.0 and NMODE > 0
+        for cell in range(cells.shape[0]):
+            if eroded[cell]:
+                continue
+            nodes = cells[cell]
+            mass = cell_mass[cell]
+            internal_before += mass * e[cell]
+            for a in range(NV):
+                for i in range(GDIM):
+                    x_mid[a, i] = 0.5 * (x_old[nodes[a], i] + x[nodes[a], i])
+            jacobian(x_mid, local, J, Jinv)
+            gradients(Jinv, b)
+            for i in range(3):
+                for j in range(3):
+                    L[cell, i, j] = 0.0
+            for a in range(NV):
+                for i in range(GDIM):
+                    va = v[nodes[a], i]
+                    for j in range(GDIM):
+                        L[cell, i, j] += va * b[a, j]
+            vol = WEIGHT * jacobian(x, nodes, J, Jinv) * orientation[cell]
+            if not vol > 0.0:
+                inverted += 1
+                if first_inverted < 0:
+                    first_inverted = cell
+                continue
+            dV = vol - volume[cell]
+            volume[cell] = vol
+            rho[cell] = mass / vol
+            trace = L[cell, 0, 0] + L[cell, 1, 1] + L[cell, 2, 2]
+            length = vol ** (1.0 / GDIM)
+            qc = 0.0
+            if trace < 0.0:
+                qc = rho[cell] * length * (bulk_quad * length * trace * trace
+                                           - bulk_lin * c[cell] * trace)
+            q[cell] = qc
+            p_old = p[cell]
+            e[cell] -= (p_old + qc) * dV / mass
+            update_point(params, kinds, cell, L, dt, rho, e, S, p, c, eps_p, T, damage, burn,
+                         mat, Q, Dd, St)
+            # Trapezoidal pressure work: correct the predictor with the new pressure.
+            e[cell] -= 0.5 * (p[cell] - p_old) * dV / mass
+            m = mat[cell]
+            failed = kinds[m, KIND_FAILURE] != FAILURE_NONE and damage[cell] >= 1.0
+            if energy_dependent_eos:
+                p[cell], c[cell] = eos_pressure_sound_speed(params, kinds, m, rho[cell],
+                                                            e[cell], burn[cell])
+                if failed and p[cell] < 0.0:
+                    p[cell] = 0.0
+            if failed:
+                eroded[cell] = True
+                eroded_energy += mass * e[cell]
+                num_eroded += 1
+                continue
+            gradients(Jinv, b)
+            c_long = np.sqrt(c[cell] ** 2 + 4.0 * params[m, P_G] / (3.0 * rho[cell]))
+            grad2 = 0.0
+            for a in range(NV):
+                for i in range(GDIM):
+                    grad2 += b[a, i] * b[a, i]
+            crit = 2.0 / np.sqrt(NV * grad2)
+            damp = bulk_lin * c_long + bulk_quad * crit * max(-trace, 0.0)
+            dt_cell = crit / (damp + np.sqrt(damp * damp + c_long * c_long))
+            if dt_cell < dt_stable:
+                dt_stable = dt_cell
+            if compute_force:
+                add_stress_divergence(nodes, b, vol, S, cell, p[cell] + qc, f)
+                if with_hourglass:
+                    coefficient = (hourglass * HOURGLASS_SCALE * rho[cell] * c_long
+                                   * vol ** EXPONENT)
+                    add_hourglass(x, v, nodes, b, coefficient, f, f_hg, gamma, hx,
+                                  local_force)
+        return inverted, first_inverted, internal_before, eroded_energy, num_eroded, dt_stable
+
+    return types.SimpleNamespace(signed_volumes=signed_volumes,
+                                 critical_lengths=critical_lengths,
+                                 internal_force=internal_force, cell_pass=cell_pass,
+                                 hourglass_scale=HOURGLASS_SCALE, exponent=EXPONENT)
 
 
 @numba.njit(cache=True)
@@ -387,29 +428,3 @@ def drift(x, x_old, v, v_old, mass, f_hg, f_ext, num_owned, dt):
                 if has_external:
                     p_external += f_ext[n, i] * vm
     return kinetic, p_hourglass, p_external
-
-
-@numba.njit(cache=True)
-def critical_lengths(x, cells, dN):
-    """Element-eigenvalue length per cell: dt_crit = length / c for lumped-mass P1/Q1.
-
-    For a one-point cell with lumped nodal masses rho V / n the largest eigenvalue is bounded
-    by c^2 n sum_a |grad N_a|^2, so the length 2 / sqrt(n sum_a |grad N_a|^2) gives a stable
-    step for every shape (exact for a 1-D element, a / sqrt(2) for a square, a / sqrt(3) for
-    a cube).
-    """
-    gdim = dN.shape[1]
-    nv = cells.shape[1]
-    J = np.zeros((3, 3))
-    Jinv = np.zeros((3, 3))
-    b = np.empty((nv, gdim))
-    out = np.empty(cells.shape[0])
-    for c in range(cells.shape[0]):
-        _jacobian_inverse(x, cells[c], dN, J, Jinv)
-        _spatial_gradients(dN, Jinv, b)
-        s = 0.0
-        for a in range(nv):
-            for i in range(gdim):
-                s += b[a, i] * b[a, i]
-        out[c] = 2.0 / np.sqrt(nv * s)
-    return out

@@ -101,10 +101,9 @@ class ExplicitSolid:
         self.x = np.ascontiguousarray(mesh.geometry.x[self._geometry_node, :self.gdim])
         self.X0 = self.x.copy()
 
-        self._dN = kernels.reference_gradients(self.cell_name)
-        self._weight = kernels.reference_volume(self.cell_name)
-        self._hourglass_base = kernels.hourglass_base_vectors(self.cell_name)
-        self.hourglass = float(hourglass) if self._hourglass_base.size else 0.0
+        self.kernels = kernels.cell_kernels(self.cell_name)
+        self.hourglass = float(hourglass) if self.cell_name in ("quadrilateral", "hexahedron") \
+            else 0.0
 
         self.velocity = dolfinx.fem.Function(self.V, name="velocity")
         self.displacement = dolfinx.fem.Function(self.V, name="displacement")
@@ -122,7 +121,7 @@ class ExplicitSolid:
         self.table, mat_ids = self._material_ids(material, cell_tags)
         self._energy_dependent_eos = bool(np.any(self.table.kinds[:, KIND_EOS] != EOS_LINEAR))
 
-        self.volume0 = kernels.signed_volumes(self.x, self.cells, self._dN, self._weight)
+        self.volume0 = self.kernels.signed_volumes(self.x, self.cells)
         self._check_mesh()
         self._orientation = np.sign(self.volume0)
         self.volume = np.abs(self.volume0)
@@ -326,7 +325,7 @@ class ExplicitSolid:
         if self._dt_stable is None:
             c = longitudinal_wave_speed(self.table.params, self.table.kinds, self.state.mat,
                                         self.state.rho, self.state.c)
-            length = kernels.critical_lengths(self.x, self.cells, self._dN)
+            length = self.kernels.critical_lengths(self.x, self.cells)
             quad, lin = self.bulk_viscosity
             trace = np.minimum(np.trace(self.L, axis1=1, axis2=2), 0.0)
             damp = lin * c + quad * length * np.abs(trace)
@@ -358,17 +357,17 @@ class ExplicitSolid:
             _compat.assemble_vector_into(self._force.x.array, self._force_form)
             if self.hourglass:
                 zero = np.zeros(self.num_cells)
-                kernels.internal_force(self.x, self.v, self.cells, self._dN, self._weight,
-                                       np.zeros_like(self.state.S), zero,
-                                       self._hourglass_coefficients(), self._hourglass_base,
-                                       self.f_int, self._f_hourglass)
+                self.kernels.internal_force(self.x, self.v, self.cells,
+                                            np.zeros_like(self.state.S), zero,
+                                            self._hourglass_coefficients(), self.f_int,
+                                            self._f_hourglass)
         elif not self._force_valid:
             self.f_int[:] = 0.0
             self._f_hourglass[:] = 0.0
             pressure = np.where(self.eroded, np.nan, self.state.p + self.q)
-            kernels.internal_force(self.x, self.v, self.cells, self._dN, self._weight,
-                                   self.state.S, pressure, self._hourglass_coefficients(),
-                                   self._hourglass_base, self.f_int, self._f_hourglass)
+            self.kernels.internal_force(self.x, self.v, self.cells, self.state.S, pressure,
+                                        self._hourglass_coefficients(), self.f_int,
+                                        self._f_hourglass)
         _compat.scatter_reverse_add(self._force)
         self._force_valid = False
 
@@ -377,8 +376,8 @@ class ExplicitSolid:
             return np.zeros(0)
         c = longitudinal_wave_speed(self.table.params, self.table.kinds, self.state.mat,
                                     self.state.rho, self.state.c)
-        exponent = (self.gdim - 1) / self.gdim
-        return self.hourglass / 2 ** (self.gdim - 1) * self.state.rho * c * self.volume**exponent
+        k = self.kernels
+        return self.hourglass * k.hourglass_scale * self.state.rho * c * self.volume**k.exponent
 
     def cauchy_stress(self):
         """Cauchy stress per cell, bulk viscosity included; zero in eroded cells."""
@@ -424,12 +423,13 @@ class ExplicitSolid:
             self.f_int[:] = 0.0
             self._f_hourglass[:] = 0.0
         quad, lin = self.bulk_viscosity
-        inverted, first, internal_n, eroded_energy, num_eroded, dt_stable = kernels.cell_pass(
-            self._x_old, self.x, self.v, self.cells, self._dN, self._weight, self._orientation,
-            self.volume, self.cell_mass, self.table.params, self.table.kinds, st.mat, st.rho,
-            st.e, st.S, st.p, st.c, st.eps_p, st.T, st.damage, st.burn, self.q, self.L,
-            self.eroded, quad, lin, self.hourglass, self._hourglass_base, dt,
-            self._energy_dependent_eos, compute_force, self.f_int, self._f_hourglass)
+        inverted, first, internal_n, eroded_energy, num_eroded, dt_stable = \
+            self.kernels.cell_pass(
+                self._x_old, self.x, self.v, self.cells, self._orientation, self.volume,
+                self.cell_mass, self.table.params, self.table.kinds, st.mat, st.rho, st.e, st.S,
+                st.p, st.c, st.eps_p, st.T, st.damage, st.burn, self.q, self.L, self.eroded,
+                quad, lin, self.hourglass, dt, self._energy_dependent_eos, compute_force,
+                self.f_int, self._f_hourglass)
         if self.comm.allreduce(inverted, op=MPI.SUM):
             count = self.comm.allreduce(inverted, op=MPI.SUM)
             raise FloatingPointError(
