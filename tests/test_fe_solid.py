@@ -362,3 +362,73 @@ def test_inversion_during_run_stops_with_step():
     sim = Simulation(solid=solid, cfl=0.9)
     with pytest.raises(FloatingPointError, match=r"cells inverted at step \d+"):
         sim.run(1e-5)
+
+
+def test_two_materials_interface_transmission():
+    """Aluminium | steel bar: the transmitted stress is 2 Z2 / (Z1 + Z2) of the incident."""
+    from dolfinx_sph.materials import elastic_steel, elastic_aluminium
+    length, n, v0 = 0.1, 100, 10.0
+    comm = MPI.COMM_WORLD
+    mesh = bar_mesh(comm, dolfinx.mesh.CellType.quadrilateral, length, n)
+    tdim = mesh.topology.dim
+    num_cells = mesh.topology.index_map(tdim).size_local
+    mid = dolfinx.mesh.compute_midpoints(mesh, tdim, np.arange(num_cells, dtype=np.int32))
+    values = np.where(mid[:, 0] < length / 2, 1, 2).astype(np.int32)
+    cell_tags = dolfinx.mesh.meshtags(mesh, tdim, np.arange(num_cells, dtype=np.int32), values)
+    al, steel = elastic_aluminium(), elastic_steel()
+    solid = ExplicitSolid(mesh, {1: al, 2: steel}, cell_tags=cell_tags,
+                          bulk_viscosity=(0.0, 0.06))
+    top = comm.allreduce(mesh.geometry.x[:, 1].max(), op=MPI.MAX)
+    tags = tag_boundary_facets(mesh, {3: lambda x: np.isclose(x[1], 0.0),
+                                      4: lambda x: np.isclose(x[1], top),
+                                      1: lambda x: np.isclose(x[0], 0.0)})
+    solid.fix(tags, (3, 4), components=(1,))
+    solid.fix(tags, 1, components=(0,))
+    solid.set_initial_velocity(np.array([-v0, 0.0]))
+
+    def impedance(material):
+        K = material.eos.K
+        return np.sqrt(material.rho0 * (K + 4 * material.G / 3))
+
+    z_al, z_steel = impedance(al), impedance(steel)
+    c_al = z_al / al.rho0
+    c_steel = z_steel / steel.rho0
+    sim = Simulation(solid=solid, cfl=0.9)
+    # Sample the steel half at 3/4 length while the transmitted front has passed it and
+    # before its reflection from the free end returns.
+    t_front = length / 2 / c_al + length / 4 / c_steel
+    t_back = length / 2 / c_al + 0.75 * length / c_steel
+    samples = []
+
+    def record(s):
+        if t_front * 1.15 < s.t < t_back * 0.95:
+            x, sxx = gather_cells(s.solid, s.solid.cauchy_stress()[:, 0, 0])
+            samples.append(sxx[np.argmin(np.abs(x - 0.75 * length))])
+
+    sim.run(t_back, callback=record)
+    incident = -z_al * v0
+    expected = 2 * z_steel / (z_al + z_steel) * incident
+    assert len(samples) > 10
+    assert abs(np.mean(samples) / expected - 1) < 0.02, np.mean(samples) / expected
+
+
+def test_external_force_impulse_and_work():
+    """A constant external force on a free body: momentum F t, energy balance closed."""
+    solid = ExplicitSolid(small_mesh(), elastic(RHO, E, NU))
+    sim = Simulation(solid=solid, cfl=0.5)
+    force = 1e3  # N per unit thickness, on every owned node in x (total)
+    n = solid.num_owned_nodes
+    total_nodes = solid.comm.allreduce(n, op=MPI.SUM)
+
+    def load(s):
+        s.solid.external_force()[:n, 0] += force / total_nodes
+
+    load(sim)
+    sim.run(2e-6, callback=load)
+    momentum = solid.comm.allreduce(float(np.sum(solid.mass[:n] * solid.v[:n, 0])), op=MPI.SUM)
+    # v is at t - dt/2 after the last kick: the impulse up to there.
+    impulse = force * (solid.t - 0.5 * solid._dt_prev)
+    assert abs(momentum / impulse - 1) < 1e-9, momentum / impulse
+    e = solid.energy
+    balance = e["kinetic"] + e["internal"] + e["hourglass"] - e["external_work"]
+    assert abs(balance) < 1e-3 * e["external_work"], balance / e["external_work"]

@@ -145,8 +145,12 @@ class ExplicitSolid:
         self.energy = {"time": 0.0, "kinetic": 0.0, "internal": 0.0, "hourglass": 0.0,
                        "external_work": 0.0, "eroded": 0.0}
         self._kinetic_owned = 0.0
+        # Work accumulated through the last kick, and that kick's own share: the kick at t_n
+        # spans t_{n-1/2}..t_{n+1/2}, so the energies at t_n count half of it.
         self._e_hourglass = 0.0
         self._w_external = 0.0
+        self._step_hourglass = 0.0
+        self._step_external = 0.0
         self._e_eroded = 0.0
         if backend == "ufl":
             self._build_ufl_force()
@@ -397,7 +401,7 @@ class ExplicitSolid:
             f_ext = self._external.x.array.reshape(-1, self.gdim)
         kernels.kick(self.v, self._v_old, self.f_int, f_ext, self._inv_mass, dt_kick,
                      self.num_owned_nodes)
-        self._w_external += self._apply_bcs(self.v, self.t + 0.5 * dt, self._v_old)
+        self._step_external = self._apply_bcs(self.v, self.t + 0.5 * dt, self._v_old)
         _compat.scatter_forward(self.velocity)
 
     def drift(self, dt):
@@ -408,8 +412,10 @@ class ExplicitSolid:
             self.x, self._x_old, self.v, self._v_old, self.mass, self._f_hourglass, f_ext,
             self.num_owned_nodes, dt)
         self._kinetic_owned = kinetic
-        self._e_hourglass += self._dt_kick * p_hourglass
-        self._w_external += self._dt_kick * p_external
+        self._step_hourglass = self._dt_kick * p_hourglass
+        self._step_external += self._dt_kick * p_external
+        self._e_hourglass += self._step_hourglass
+        self._w_external += self._step_external
         if self._external is not None:
             self._external.x.array[:] = 0.0
         self._geometry_synced = False
@@ -487,7 +493,9 @@ class ExplicitSolid:
         return work
 
     def _energy_account(self, internal_n):
-        local = np.array([self._kinetic_owned, internal_n, self._e_hourglass, self._w_external,
+        local = np.array([self._kinetic_owned, internal_n,
+                          self._e_hourglass - 0.5 * self._step_hourglass,
+                          self._w_external - 0.5 * self._step_external,
                           self._e_eroded])
         total = np.empty_like(local)
         self.comm.Allreduce(local, total, op=MPI.SUM)
@@ -503,7 +511,8 @@ class ExplicitSolid:
                     eroded=self.eroded,
                     scalars=np.array([self.t, self.step_count,
                                       np.nan if self._dt_prev is None else self._dt_prev,
-                                      self._e_hourglass, self._w_external, self._e_eroded]))
+                                      self._e_hourglass, self._w_external, self._e_eroded,
+                                      self._step_hourglass, self._step_external]))
         return data
 
     def restore_state(self, data):
@@ -518,10 +527,11 @@ class ExplicitSolid:
         self.v[:] = data["v"]
         self.q, self.L = data["q"].copy(), data["L"].copy()
         self.volume, self.eroded = data["volume"].copy(), data["eroded"].copy()
-        t, steps, dt_prev, e_hg, w_ext, e_er = data["scalars"]
+        t, steps, dt_prev, e_hg, w_ext, e_er, step_hg, step_ext = data["scalars"]
         self.t, self.step_count = float(t), int(steps)
         self._dt_prev = None if np.isnan(dt_prev) else float(dt_prev)
         self._e_hourglass, self._w_external, self._e_eroded = float(e_hg), float(w_ext), float(e_er)
+        self._step_hourglass, self._step_external = float(step_hg), float(step_ext)
         self._force_valid = False
         self._dt_stable = None
         self._geometry_synced = False

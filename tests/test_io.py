@@ -1,0 +1,84 @@
+"""Output: XDMF time series and CSV histories are written only when asked for."""
+
+import csv
+import os
+import xml.etree.ElementTree as ET
+
+import numpy as np
+from mpi4py import MPI
+
+import dolfinx.mesh
+
+from dolfinx_sph import ExplicitSolid, Simulation
+from dolfinx_sph.io import CellProbe, CSVHistory, XDMFOutput
+from dolfinx_sph.materials import elastic_aluminium
+
+
+def shared_tmp(tmp_path_factory):
+    return MPI.COMM_WORLD.bcast(str(tmp_path_factory.mktemp("io")), root=0)
+
+
+def make_solid():
+    mesh = dolfinx.mesh.create_rectangle(MPI.COMM_WORLD, [[0, 0], [1e-2, 2e-3]], [10, 2],
+                                         dolfinx.mesh.CellType.quadrilateral)
+    solid = ExplicitSolid(mesh, elastic_aluminium())
+    solid.set_initial_velocity(lambda x: np.stack([10.0 * (x[0] / 1e-2 - 0.5),
+                                                   np.zeros(x.shape[1])]))
+    return solid
+
+
+def test_xdmf_series_has_every_field_and_time(tmp_path_factory):
+    folder = shared_tmp(tmp_path_factory)
+    solid = make_solid()
+    path = os.path.join(folder, "fields.xdmf")
+    fields = ("displacement", "velocity", "stress", "pressure", "von_mises", "plastic_strain",
+              "damage", "density")
+    out = XDMFOutput(solid, path, fields=fields)
+    sim = Simulation(solid=solid, cfl=0.5)
+    times = []
+
+    def write(s):
+        out.write(s.t)
+        times.append(s.t)
+
+    sim.run(5e-7, callback=write, every=3)
+    out.close()
+    MPI.COMM_WORLD.barrier()
+    root = ET.parse(path).getroot()
+    names = {a.get("Name") for a in root.iter("Attribute")}
+    assert set(fields) <= names
+    written = sorted({float(t.get("Value")) for t in root.iter("Time")})
+    assert np.allclose(written, sorted(set(times)), rtol=1e-6)
+
+
+def test_csv_history_and_probe(tmp_path_factory):
+    folder = shared_tmp(tmp_path_factory)
+    solid = make_solid()
+    probe = CellProbe(solid, [5e-3, 1e-3])
+    history = CSVHistory(os.path.join(folder, "h.csv"), ("time", "sxx", "kinetic"))
+    sim = Simulation(solid=solid, cfl=0.5)
+    rows = []
+
+    def record(s):
+        row = (s.t, probe.stress(0, 0), s.solid.energy["kinetic"])
+        rows.append(row)
+        history.write(row)
+
+    sim.run(5e-7, callback=record)
+    history.close()
+    MPI.COMM_WORLD.barrier()
+    with open(os.path.join(folder, "h.csv")) as f:
+        table = list(csv.reader(f))
+    assert table[0] == ["time", "sxx", "kinetic"]
+    assert np.allclose(np.array(table[1:], dtype=float), np.array(rows), rtol=1e-9)
+    # The stretching bar is in tension at its centre.
+    assert rows[-1][1] > 0
+
+
+def test_no_output_requested_writes_nothing(tmp_path_factory, monkeypatch):
+    folder = shared_tmp(tmp_path_factory)
+    monkeypatch.chdir(folder)
+    MPI.COMM_WORLD.barrier()
+    Simulation(solid=make_solid(), cfl=0.5).run(2e-7)
+    MPI.COMM_WORLD.barrier()
+    assert os.listdir(folder) == []
