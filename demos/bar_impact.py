@@ -27,7 +27,7 @@ from dolfinx_sph.materials import longitudinal_wave_speed
 from dolfinx_sph.materials import elastic_aluminium
 
 
-def parse_args():
+def parse_args(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--dim", type=int, choices=(2, 3), default=2)
     parser.add_argument("--cell", choices=("simplex", "tensor"), default="tensor",
@@ -40,11 +40,12 @@ def parse_args():
     parser.add_argument("--cfl", type=float, default=0.9)
     parser.add_argument("--output", default="output/bar_impact", help="output folder")
     parser.add_argument("--quick", action="store_true", help="coarse run of a few seconds")
-    return parser.parse_args()
+    return parser.parse_args(argv)
 
 
-def main():
-    args = parse_args()
+def main(argv=None):
+    """Run the demo; return its figures (plateau / rho c_p v, rebound / impact speed)."""
+    args = parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     comm = MPI.COMM_WORLD
     n = 80 if args.quick else args.resolution
@@ -114,13 +115,13 @@ def main():
     data = np.array(rows)
     window = (data[:, 0] > 0.7 * length / c_p) & (data[:, 0] < 1.35 * length / c_p)
     plateau = data[window, 1].mean()
+    total_mass = comm.allreduce(float(np.sum(solid.mass[owned])))
+    rebound = data[-1, 2] / total_mass
     if comm.rank == 0:
         print(f"bar impact ({args.dim}-D, {mesh.topology.cell_type.name}, {n} cells along, "
               f"{comm.size} ranks): {sim.step_count} steps in {wall:.2f} s")
         print(f"  plateau stress at mid-length {plateau / 1e6:.2f} MPa, "
               f"rho c_p v = {expected / 1e6:.2f} MPa, ratio {plateau / expected:.4f}")
-        total_mass = comm.allreduce(float(np.sum(solid.mass[owned])))
-        rebound = data[-1, 2] / total_mass
         print(f"  rebound speed {rebound:.3f} m/s (impact {args.velocity} m/s); "
               f"contact time 2L/c_p = {2 * length / c_p * 1e6:.2f} us")
         try:
@@ -139,6 +140,8 @@ def main():
             fig.tight_layout()
             fig.savefig(os.path.join(args.output, "stress_history.png"), dpi=120)
             print(f"  wrote {args.output}/stress_history.png, history.csv, bar.xdmf")
+    return {"plateau_ratio": plateau / expected, "rebound_ratio": rebound / args.velocity,
+            "steps": sim.step_count, "wall_time": wall}
 
 
 if __name__ == "__main__":
