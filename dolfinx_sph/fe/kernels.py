@@ -205,6 +205,12 @@ def cell_kernels(cell_name):
                 f_hg[nodes[a], i] += local_force[a, i]
 
     @numba.njit
+    def force_scratch():
+        """Per-cell work arrays of the force kernels, allocated once per call."""
+        return (np.empty((GDIM, GDIM)), np.empty((GDIM, GDIM)), np.empty((NV, GDIM)),
+                np.empty(NV), np.empty(GDIM), np.empty((NV, GDIM)))
+
+    @numba.njit
     def signed_volumes(x, cells):
         """One-point (centre) volume of every cell, signed by its vertex orientation."""
         out = np.empty(cells.shape[0])
@@ -252,12 +258,7 @@ def cell_kernels(cell_name):
             f: Nodal force (num_nodes, gdim), added to.
             f_hg: Nodal hourglass force, added to (its work is accounted separately).
         """
-        J = np.empty((GDIM, GDIM))
-        Jinv = np.empty((GDIM, GDIM))
-        b = np.empty((NV, GDIM))
-        gamma = np.empty(NV)
-        hx = np.empty(GDIM)
-        local_force = np.empty((NV, GDIM))
+        J, Jinv, b, gamma, hx, local_force = force_scratch()
         hourglass = hourglass_coefficient.shape[0] > 0
         for c in range(cells.shape[0]):
             if np.isnan(pressure[c]):
@@ -286,12 +287,7 @@ def cell_kernels(cell_name):
             (num_inverted, first_inverted, internal_energy_before, eroded_energy,
              num_eroded, dt_stable), dt_stable before any CFL factor.
         """
-        J = np.empty((GDIM, GDIM))
-        Jinv = np.empty((GDIM, GDIM))
-        b = np.empty((NV, GDIM))
-        gamma = np.empty(NV)
-        hx = np.empty(GDIM)
-        local_force = np.empty((NV, GDIM))
+        J, Jinv, b, gamma, hx, local_force = force_scratch()
         Q = np.empty((3, 3))
         Dd = np.empty((3, 3))
         St = np.empty((3, 3))
