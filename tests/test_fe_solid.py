@@ -55,7 +55,7 @@ def gather_cells(solid, values):
 
 
 @pytest.mark.parametrize("cell", CELLS_2D + [dolfinx.mesh.CellType.hexahedron])
-def test_wave_plateau_and_arrival(cell):
+def test_wave_plateau_and_arrival(cell, record_property):
     """A confined bar hitting a rigid wall: plateau rho c_p v, front at c_p t."""
     length, n, v0 = 0.1, 100 if cell in CELLS_2D else 60, 10.0
     solid, tags = confined_bar(MPI.COMM_WORLD, cell, length, n)
@@ -75,15 +75,17 @@ def test_wave_plateau_and_arrival(cell):
     # Front: last cell (from the wall) whose stress exceeds half the plateau.
     front = x[np.flatnonzero(sxx < 0.5 * expected).max()]
     dx = length / n
+    record_property("front_error_cells", (front - C_P * solid.t) / dx)
     assert abs(front - C_P * solid.t) < 2 * dx, (front, C_P * solid.t)
     sim.run(1.4 * length / C_P, callback=record)
     h = np.array(history)
     window = (h[:, 0] > 0.7 * length / C_P) & (h[:, 0] < 1.35 * length / C_P)
     plateau = h[window, 1].mean()
+    record_property("plateau_ratio", plateau / expected)
     assert abs(plateau / expected - 1) < 0.02, plateau / expected
 
 
-def test_rigid_wall_contact_time_and_rebound():
+def test_rigid_wall_contact_time_and_rebound(record_property):
     """Bar on a rigid wall: contact lasts 2 L / c_p and the bar rebounds at v0."""
     length, n, v0 = 0.1, 80, 10.0
     solid, tags = confined_bar(MPI.COMM_WORLD, dolfinx.mesh.CellType.quadrilateral, length, n)
@@ -102,6 +104,8 @@ def test_rigid_wall_contact_time_and_rebound():
     h = np.array(history)
     # Contact ends when the mean velocity stops changing (the wall force vanishes).
     released = h[np.flatnonzero(h[:, 1] < 0.99 * h[-1, 1]).max() + 1, 0]
+    record_property("contact_time_ratio", released / (2 * length / C_P))
+    record_property("rebound_ratio", h[-1, 1] / v0)
     assert abs(released / (2 * length / C_P) - 1) < 0.03, released / (2 * length / C_P)
     assert abs(h[-1, 1] / v0 - 1) < 0.03, h[-1, 1] / v0
 
@@ -120,7 +124,7 @@ def free_mode_solid(comm, cell, n, *, bulk_viscosity=(0.0, 0.0), v0=1.0, length=
 
 
 @pytest.mark.parametrize("cell", CELLS_2D + CELLS_3D)
-def test_energy_conserved_over_ten_periods(cell):
+def test_energy_conserved_over_ten_periods(cell, record_property):
     """Free elastic vibration at CFL 0.5: total energy within 0.5 % over 10 periods."""
     length = 0.1
     solid = free_mode_solid(MPI.COMM_WORLD, cell, 20, bulk_viscosity=(1.5, 0.06), length=length)
@@ -135,12 +139,13 @@ def test_energy_conserved_over_ten_periods(cell):
         worst[0] = max(worst[0], abs(error))
 
     sim.run(10 * 2 * length / C_P, callback=check)
+    record_property("worst_energy_error", worst[0])
     assert worst[0] < 5e-3, worst[0]
     # The energy must still be in the vibration, not lost to the bulk viscosity.
     assert solid.energy["kinetic"] + solid.energy["internal"] > 0.9 * e0
 
 
-def test_time_convergence_second_order():
+def test_time_convergence_second_order(record_property):
     """Displacement error at fixed mesh falls as dt^2."""
     length, n = 0.1, 10
     period = 2 * length / C_P
@@ -164,12 +169,13 @@ def test_time_convergence_second_order():
     reference = displacement(base * 16)
     errors = [np.abs(displacement(base * k) - reference).max() for k in (1, 2, 4)]
     orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    record_property("orders", orders.tolist())
     assert np.all((orders > 1.8) & (orders < 2.3)), orders
 
 
 @pytest.mark.parametrize("cell", [dolfinx.mesh.CellType.quadrilateral,
                                   dolfinx.mesh.CellType.hexahedron])
-def test_uniaxial_strain_elastic_plastic_path(cell):
+def test_uniaxial_strain_elastic_plastic_path(cell, record_property):
     """One cell squeezed in uniaxial strain follows -K mu + S_yy(eps) with J2 yield."""
     comm = MPI.COMM_SELF
     Y0 = 300e6
@@ -203,12 +209,13 @@ def test_uniaxial_strain_elastic_plastic_path(cell):
         s_yy = (4.0 / 3.0) * G * eps_log if 2 * G * abs(eps_log) < Y0 else -2.0 / 3.0 * Y0
         analytic = -K * mu + s_yy
         errors.append(abs(solid.cauchy_stress()[0, 1, 1] - analytic) / abs(analytic))
+    record_property("max_path_error", max(errors[steps // 10:]))
     assert max(errors[steps // 10:]) < 0.01, max(errors)
     assert solid.state.eps_p[0] > 0.0
 
 
 @pytest.mark.parametrize("cell", CELLS_2D + CELLS_3D)
-def test_numba_force_matches_ufl_assembly(cell):
+def test_numba_force_matches_ufl_assembly(cell, record_property):
     """The fast internal force equals DOLFINx's assembly of inner(sigma, grad w) dx."""
     mesh = bar_mesh(MPI.COMM_WORLD, cell, 1e-2, 6, nw=3)
     solid = ExplicitSolid(mesh, elastic(RHO, E, NU), backend="ufl", hourglass=0.0)
@@ -230,12 +237,13 @@ def test_numba_force_matches_ufl_assembly(cell):
     diff = MPI.COMM_WORLD.allreduce(np.abs(solid.f_int[:solid.num_owned_nodes] - ufl_force).max(),
                                     op=MPI.MAX)
     scale = MPI.COMM_WORLD.allreduce(np.abs(ufl_force).max(), op=MPI.MAX)
+    record_property("relative_difference", diff / scale)
     assert diff <= 1e-12 * scale, diff / scale
 
 
 @pytest.mark.parametrize("cell", [dolfinx.mesh.CellType.quadrilateral,
                                   dolfinx.mesh.CellType.hexahedron])
-def test_hourglass_mode_does_not_grow(cell):
+def test_hourglass_mode_does_not_grow(cell, record_property):
     """A pure hourglass velocity field on a free block decays under the viscous control."""
     n = 6
     mesh = bar_mesh(MPI.COMM_WORLD, cell, 1e-2, n, nw=n)
@@ -250,6 +258,7 @@ def test_hourglass_mode_does_not_grow(cell):
     energies = []
     sim.run(50 * h / C_P, callback=lambda s: energies.append(s.solid.energy["kinetic"]))
     energies = np.array(energies)
+    record_property("final_kinetic_fraction", energies[-1] / kinetic0)
     assert energies.max() <= kinetic0 * (1 + 1e-9)
     assert energies[-1] < 0.05 * kinetic0, energies[-1] / kinetic0
     # Where the kinetic energy went: dissipated by the hourglass control, accounted.
@@ -275,10 +284,11 @@ def impact_run(comm, steps):
     return np.array([v2, u1, smax, e["kinetic"], e["internal"]])
 
 
-def test_partition_independent_results():
+def test_partition_independent_results(record_property):
     """The same 100 steps on all ranks and on one rank agree to 1e-10 relative."""
     distributed = impact_run(MPI.COMM_WORLD, 100)
     serial = impact_run(MPI.COMM_SELF, 100)
+    record_property("max_relative_difference", float(np.max(np.abs(distributed / serial - 1))))
     assert np.allclose(distributed, serial, rtol=1e-10, atol=0.0), (distributed - serial) / serial
 
 
@@ -364,7 +374,7 @@ def test_inversion_during_run_stops_with_step():
         sim.run(1e-5)
 
 
-def test_two_materials_interface_transmission():
+def test_two_materials_interface_transmission(record_property):
     """Aluminium | steel bar: the transmitted stress is 2 Z2 / (Z1 + Z2) of the incident."""
     from dolfinx_sph.materials import elastic_steel, elastic_aluminium
     length, n, v0 = 0.1, 100, 10.0
@@ -409,6 +419,7 @@ def test_two_materials_interface_transmission():
     incident = -z_al * v0
     expected = 2 * z_steel / (z_al + z_steel) * incident
     assert len(samples) > 10
+    record_property("transmitted_ratio", np.mean(samples) / expected)
     assert abs(np.mean(samples) / expected - 1) < 0.02, np.mean(samples) / expected
 
 
