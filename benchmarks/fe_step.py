@@ -91,8 +91,10 @@ def main():
                    "--cells", *args.cells]
             if ranks > 1:
                 cmd = ["mpirun", "--allow-run-as-root", "--oversubscribe", "-n", str(ranks)] + cmd
-            out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
-            lines = out.strip().splitlines()
+            run = subprocess.run(cmd, capture_output=True, text=True)
+            if run.returncode:
+                sys.exit(f"fe_step: the {ranks}-rank run failed:\n{run.stderr[-3000:]}")
+            lines = run.stdout.strip().splitlines()
             print("\n".join(lines[:-1]))
             results += json.loads(lines[-1])["results"]
     else:

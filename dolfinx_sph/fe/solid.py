@@ -436,18 +436,18 @@ class ExplicitSolid:
                 st.p, st.c, st.eps_p, st.T, st.damage, st.burn, self.q, self.L, self.eroded,
                 quad, lin, self.hourglass, dt, self._energy_dependent_eos, compute_force,
                 self.f_int, self._f_hourglass)
-        if self.comm.allreduce(inverted, op=MPI.SUM):
-            count = self.comm.allreduce(inverted, op=MPI.SUM)
+        if num_eroded:
+            self._e_eroded += eroded_energy
+            logger.info("eroded %d cells at step %d", num_eroded, self.step_count + 1)
+        # One reduction per step: the energy account and the inversion count together.
+        self.energy, count = self._energy_account(internal_n, inverted)
+        if count:
             raise FloatingPointError(
                 f"{count} cells inverted at step {self.step_count + 1} (t = {self.t + dt:.4e} s, "
                 f"first local cell {first}): reduce the CFL factor or the loading, or enable "
                 "erosion of the material")
-        if num_eroded:
-            self._e_eroded += eroded_energy
-            logger.info("eroded %d cells at step %d", num_eroded, self.step_count + 1)
         self._force_valid = compute_force
         self._dt_stable = dt_stable
-        self.energy = self._energy_account(internal_n)
         self.t += dt
         self.step_count += 1
         self._dt_prev = dt
@@ -492,15 +492,17 @@ class ExplicitSolid:
                                      * 0.5 * (v_old[hit_nodes] @ normal)))
         return work
 
-    def _energy_account(self, internal_n):
+    def _energy_account(self, internal_n, inverted):
+        """Global energies at the start of the step just taken, and the inverted-cell count."""
         local = np.array([self._kinetic_owned, internal_n,
                           self._e_hourglass - 0.5 * self._step_hourglass,
                           self._w_external - 0.5 * self._step_external,
-                          self._e_eroded])
+                          self._e_eroded, inverted])
         total = np.empty_like(local)
         self.comm.Allreduce(local, total, op=MPI.SUM)
-        return {"time": self.t, "kinetic": total[0], "internal": total[1],
-                "hourglass": total[2], "external_work": total[3], "eroded": total[4]}
+        energy = {"time": self.t, "kinetic": total[0], "internal": total[1],
+                  "hourglass": total[2], "external_work": total[3], "eroded": total[4]}
+        return energy, int(total[5])
 
     _STATE_FIELDS = ("rho", "e", "S", "p", "c", "eps_p", "T", "damage", "burn")
 
