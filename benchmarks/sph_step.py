@@ -1,7 +1,9 @@
 """Benchmark of the SPH step (not a test): rubber rings 2-D and 3-D elastic blocks.
 
 Prints particle-steps/s, ns per pair interaction and the split between neighbour search
-and the rate passes for 1 and 2 threads; the last line is one JSON object.
+and the rate passes for 1 and 2 threads; the last line is one JSON object. Throughput per
+core is computed from the process CPU time (the machine may be shared: wall time then
+measures the other load too); the two-thread speed-up from wall time.
 
     /usr/bin/python3 benchmarks/sph_step.py [--large] [--steps N]
 """
@@ -47,9 +49,11 @@ def measure(name, make, threads, steps):
         solver.timings[key] = 0.0
     builds0 = solver.neighbours.n_builds
     t0 = time.perf_counter()
+    c0 = time.process_time()
     for _ in range(steps):
         solver.step(dt)
     wall = time.perf_counter() - t0
+    cpu = time.process_time() - c0
     n = solver.ps.n_owned
     pairs = int(solver.neighbours.offsets[-1])  # directed pairs in the list (with skin)
     passes = solver.timings["forces"] + solver.timings["kinematics"]
@@ -57,6 +61,7 @@ def measure(name, make, threads, steps):
         "case": name, "threads": threads, "particles": n, "steps": steps,
         "neighbours_per_particle": pairs / n,
         "particle_steps_per_s": n * steps / wall,
+        "particle_steps_per_cpu_s": n * steps / cpu,
         "ns_per_pair": 1e9 * passes / (2.0 * pairs * steps),
         "search_fraction": solver.timings["search"] / wall,
         "passes_fraction": passes / wall,
@@ -64,7 +69,8 @@ def measure(name, make, threads, steps):
         "rebuilds": solver.neighbours.n_builds - builds0,
     }
     print(f"{name:10s} threads={threads} N={n:8d} nbrs={out['neighbours_per_particle']:5.1f} "
-          f"{out['particle_steps_per_s']:.3e} particle-steps/s  "
+          f"{out['particle_steps_per_s']:.3e} particle-steps/s (wall), "
+          f"{out['particle_steps_per_cpu_s']:.3e} per CPU s  "
           f"{out['ns_per_pair']:.1f} ns/pair/pass  search {100 * out['search_fraction']:.0f}%"
           f"  passes {100 * out['passes_fraction']:.0f}%  material "
           f"{100 * out['material_fraction']:.0f}%  rebuilds {out['rebuilds']}")

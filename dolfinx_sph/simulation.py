@@ -1,11 +1,17 @@
-"""The time loop: one central-difference step for the FE solid (and, later, particles).
+"""The time loop: one central-difference step for the FE solid, the SPH particles and the
+couplings between them, with one dt for everything.
 
-The step reads top-down like the box in the design:
+The step reads top-down like the box in the design (stages a scene lacks are skipped):
 
-    dt      = cfl * min(stable steps of every part)
-    FE      : f_int at the current configuration
-    update  : v_half += dt (f_ext - f_int) / M ; x += dt v_half
-    FE      : strain rate -> one constitutive update per quadrature point
+    dt       = min(cfl * FE critical step, SPH stable step)
+    FE       : f_int at the current configuration
+    coupling : active facets -> matching degree -> virtual particles (x_n, v_{n-1/2}, sigma_n)
+    SPH      : rates of the real particles from real + virtual neighbours, reactions on
+               the virtual particles
+    coupling : f_coupling = N^T f_virtual -> the solid's external force
+    update   : v_half += dt (f_ext + f_coupling - f_int) / M ; x += dt v_half (both sides)
+    FE, SPH  : strain rate -> one constitutive update per quadrature point and particle
+               (the particles see the virtual particles moved with the mesh)
 """
 
 import logging
@@ -28,47 +34,210 @@ def validate_cfl(cfl):
                          "unstable at and above the critical step; use e.g. cfl=0.9")
 
 
+def _merge_sources(parts):
+    """One Sources object from several couplings' (None where a coupling made none)."""
+    from dolfinx_sph.sph import Sources
+    parts = [p for p in parts if p is not None and len(p)]
+    if len(parts) <= 1:
+        return parts[0] if parts else None
+    cat = {name: np.concatenate([getattr(p, name) for p in parts])
+           for name in ("x", "v", "m", "rho", "h", "c", "p", "S")}
+    return Sources(**cat)
+
+
 class Simulation:
     """Drives the explicit step of the parts of a scene.
 
     Args:
         solid: An :class:`~dolfinx_sph.fe.ExplicitSolid` (or None).
-        cfl: Fraction of the critical time step, in (0, 1).
+        particles: An :class:`~dolfinx_sph.sph.SPHSolver` (serial) or
+            :class:`~dolfinx_sph.parallel.DistributedSPH` (or None).
+        couplings: Couplings between them (e.g.
+            :class:`~dolfinx_sph.coupling.MatchingDegreeCoupling`); none: no coupling work.
+        cfl: Fraction of the FE critical time step, in (0, 1); the particles' stable step
+            carries the SPH solver's own Courant number.
         dt_collapse: The run stops when dt falls below this fraction of its first value.
     """
 
-    def __init__(self, *, solid=None, cfl=DEFAULT_CFL, dt_collapse=1e-3):
+    def __init__(self, *, solid=None, particles=None, couplings=None, cfl=DEFAULT_CFL,
+                 dt_collapse=1e-3):
         validate_cfl(cfl)
-        if solid is None:
-            raise ValueError("a Simulation needs a part to integrate: pass solid=...")
+        if solid is None and particles is None:
+            raise ValueError("a Simulation needs a part to integrate: pass solid=... and/or "
+                             "particles=...")
         self.solid = solid
+        self.particles = particles
+        self.couplings = list(couplings) if couplings is not None else []
+        for coupling in self.couplings:
+            if coupling.solid is not solid or getattr(coupling, "particles", particles) \
+                    is not particles:
+                raise ValueError(f"{type(coupling).__name__} couples another solid or particle "
+                                 "set: build the couplings on this Simulation's parts")
+        self._virtual = [c for c in self.couplings if hasattr(c, "make_sources")]
+        self._corrections = [c for c in self.couplings if hasattr(c, "correct")]
         self.cfl = float(cfl)
         self.dt_collapse = float(dt_collapse)
-        self.comm = solid.comm
+        self.comm = solid.comm if solid is not None else getattr(particles, "comm",
+                                                                  MPI.COMM_WORLD)
+        if particles is not None and not hasattr(particles, "comm") and self.comm.size > 1:
+            raise ValueError("a serial SPHSolver under MPI: wrap the particles in "
+                             "dolfinx_sph.parallel.DistributedSPH")
         self.dt0 = None
         self.wall_time = 0.0
+        self.coupling_work = 0.0
+        self.timings = {"fe": 0.0, "sph": 0.0, "coupling": 0.0}
+        self._t = 0.0
+        self._steps = 0
+        self._dt_prev = None
 
     @property
     def t(self):
         """Current time, s."""
-        return self.solid.t
+        return self.solid.t if self.solid is not None else self._t
 
     @property
     def step_count(self):
         """Number of steps taken."""
-        return self.solid.step_count
+        return self.solid.step_count if self.solid is not None else self._steps
 
     def stable_time_step(self):
-        """cfl times the smallest stable step of every part, s."""
-        return self.cfl * self.solid.stable_time_step()
+        """Smallest stable step of every part (cfl times the FE critical step), s."""
+        dt = np.inf
+        if self.solid is not None:
+            dt = self.cfl * self.solid.stable_time_step()
+        if self.particles is not None:
+            sph = self.particles.stable_dt()
+            dt = min(dt, sph if hasattr(self.particles, "comm")
+                     else self.comm.allreduce(sph, op=MPI.MIN))
+        return dt
 
     def step(self, dt):
         """One explicit step of size dt."""
-        solid = self.solid
-        solid.compute_internal_force()
-        solid.kick(dt)
-        solid.drift(dt)
-        solid.update_stress(dt)
+        solid, sph = self.solid, self.particles
+        clock = time.perf_counter
+        t0 = clock()
+        if solid is not None:
+            solid.compute_internal_force()
+        t1 = clock()
+        self.timings["fe"] += t1 - t0
+        if sph is not None:
+            self._particle_forces()
+            t2 = clock()
+            if solid is not None:
+                # The solid kicks over (dt_prev + dt)/2 (central differences with a variable
+                # step, dt/2 at the start); the particles must take the same interval, or
+                # an interface pair force would give the two sides different impulses.
+                dt_kick = 0.5 * dt if self._dt_prev is None else 0.5 * (dt + self._dt_prev)
+                self._kick_particles(dt, dt_kick)
+            else:
+                sph.kick_drift(dt)
+            self.timings["sph"] += clock() - t2
+        t3 = clock()
+        if solid is not None:
+            v_before = solid.v.copy() if self._virtual else None
+            solid.kick(dt)
+            if self._virtual:
+                self._account_coupling_work(v_before, dt)
+            solid.drift(dt)
+        t4 = clock()
+        for coupling in self._corrections:
+            coupling.correct(dt)
+        sources = _merge_sources([c.kinematic_sources() for c in self._virtual])
+        t5 = clock()
+        if solid is not None:
+            solid.update_stress(dt)
+        t6 = clock()
+        if sph is not None:
+            sph.update_material(dt, sources=sources)
+        t7 = clock()
+        self.timings["fe"] += (t4 - t3) + (t6 - t5)
+        self.timings["coupling"] += t5 - t4
+        self.timings["sph"] += t7 - t6
+        self._dt_prev = dt
+        if solid is None:
+            self._t += dt
+            self._steps += 1
+
+    def _particle_forces(self):
+        """SPH rates with the couplings' virtual particles; their reactions to the mesh."""
+        clock = time.perf_counter
+        t0 = clock()
+        parts = [c.make_sources() for c in self._virtual]
+        t1 = clock()
+        reaction = self.particles.compute_forces(sources=_merge_sources(parts))
+        t2 = clock()
+        forces = self._split(parts, reaction)
+        dropped = [c.tensile(f) for c, f in zip(self._virtual, forces)]
+        local = any(mask is not None and mask.any() for mask in dropped)
+        if self.comm.allreduce(local, op=MPI.LOR):
+            # contact mode: recompute without the virtual particles pulled out of the solid
+            parts = [c.keep_only(~mask) if mask is not None else p
+                     for c, p, mask in zip(self._virtual, parts, dropped)]
+            reaction = self.particles.compute_forces(sources=_merge_sources(parts))
+            forces = self._split(parts, reaction)
+        t3 = clock()
+        for coupling, force in zip(self._virtual, forces):
+            coupling.return_forces(force)
+        t4 = clock()
+        self.timings["coupling"] += (t1 - t0) + (t4 - t3)
+        self.timings["sph"] += (t2 - t1) + (t3 - t2)
+
+    @staticmethod
+    def _split(parts, reaction):
+        forces, start = [], 0
+        for part in parts:
+            n = len(part) if part is not None else 0
+            forces.append(reaction[start:start + n] if n else None)
+            start += n
+        return forces
+
+    def _kick_particles(self, dt, dt_kick):
+        """The particles' v += dt_kick a; x += dt v."""
+        self.particles.kick_drift(dt, dt_kick=dt_kick)
+
+    def _account_coupling_work(self, v_before, dt):
+        """Work of the coupling forces on the nodes over this kick (FE side)."""
+        dt_kick = 0.5 * dt if self._dt_prev is None else 0.5 * (dt + self._dt_prev)
+        v_mid = 0.5 * (v_before + self.solid.v)
+        local = sum(float(np.sum(c._f_nodes * v_mid)) for c in self._virtual)
+        self.coupling_work += dt_kick * self.comm.allreduce(local, op=MPI.SUM)
+
+    def energy(self):
+        """Energy account of the scene (collective), J (per metre depth in 2-D).
+
+        ``total`` = FE kinetic + internal + hourglass + SPH kinetic + internal - work of the
+        external forces other than the couplings; constant in a free elastic scene up to
+        the time-integration error and the interface dissipation.
+        """
+        e = {"fe_kinetic": 0.0, "fe_internal": 0.0, "fe_hourglass": 0.0, "external_work": 0.0,
+             "sph_kinetic": 0.0, "sph_internal": 0.0, "coupling_work": self.coupling_work}
+        if self.solid is not None:
+            fe = self.solid.energy
+            e.update(fe_kinetic=fe["kinetic"], fe_internal=fe["internal"],
+                     fe_hourglass=fe["hourglass"],
+                     external_work=fe["external_work"] - self.coupling_work)
+        if self.particles is not None:
+            kinetic, internal = self.particles.kinetic_energy(), self.particles.internal_energy()
+            if not hasattr(self.particles, "comm"):
+                kinetic = self.comm.allreduce(kinetic, op=MPI.SUM)
+                internal = self.comm.allreduce(internal, op=MPI.SUM)
+            e.update(sph_kinetic=kinetic, sph_internal=internal)
+        e["total"] = (e["fe_kinetic"] + e["fe_internal"] + e["fe_hourglass"] + e["sph_kinetic"]
+                      + e["sph_internal"] - e["external_work"])
+        return e
+
+    def momentum(self):
+        """Total linear momentum of nodes and particles (collective), kg m/s."""
+        total = 0.0
+        if self.solid is not None:
+            n = self.solid.num_owned_nodes
+            total = total + self.comm.allreduce(
+                (self.solid.mass[:n, None] * self.solid.v[:n]).sum(axis=0), op=MPI.SUM)
+        if self.particles is not None:
+            p = self.particles.momentum()
+            total = total + (p if hasattr(self.particles, "comm")
+                             else self.comm.allreduce(p, op=MPI.SUM))
+        return total
 
     def run(self, t_end, *, callback=None, every=1, checkpoint=None, checkpoint_every=None):
         """Step until t_end.
@@ -101,7 +270,7 @@ class Simulation:
             dt = min(dt, t_end - self.t)
             self.step(dt)
             steps += 1
-            if not np.isfinite(self.solid.energy["kinetic"]):
+            if self.solid is not None and not np.isfinite(self.solid.energy["kinetic"]):
                 raise FloatingPointError(f"NaN in the FE velocities at step {self.step_count} "
                                          f"(t = {self.t:.4e} s): reduce cfl")
             if callback is not None and steps % every == 0:
@@ -121,7 +290,10 @@ class Simulation:
         return os.path.join(folder, f"checkpoint_{self.comm.size}ranks_{self.comm.rank}.npz")
 
     def save_checkpoint(self, folder):
-        """Write the full state of the scene, one file per rank."""
+        """Write the full state of the scene, one file per rank (FE-only scenes)."""
+        if self.particles is not None or self.solid is None:
+            raise ValueError("checkpoints hold the FE solid only: run scenes with particles "
+                             "without checkpoint=...")
         if self.comm.rank == 0:
             os.makedirs(folder, exist_ok=True)
         self.comm.barrier()

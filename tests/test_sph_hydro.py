@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from dolfinx_sph.sph.problems import SOD, sod_shock_tube
+from dolfinx_sph.sph.problems import NOH, SOD, noh_1d, sod_shock_tube
 
 
 def _crossing(x, f, level, lo, hi):
@@ -41,3 +41,37 @@ def test_sod_waves_and_plateaus(sod):
     assert rho[right].mean() == pytest.approx(s["rho_star_r"], rel=0.03)
     assert p[left | right].mean() == pytest.approx(s["p_star"], rel=0.03)
     assert u[left | right].mean() == pytest.approx(s["u_star"], rel=0.03)
+
+
+def test_noh_post_shock_density_and_energy():
+    """1-D Noh (verification.md §3): rho = 4 behind the shock at x = t/3, rho0 ahead.
+
+    The wall-heating region (the inner third of the shocked gas, |x| < t/9) and the
+    smeared shock front (within 2 h of it) are excluded from the plateau check.
+    """
+    setup = noh_1d()
+    solver = setup.solver()
+    e0 = solver.kinetic_energy() + solver.internal_energy()
+    solver.run(setup.t_end)
+    ps = solver.ps
+    x = np.abs(ps.x[:, 0])
+    x_shock = NOH["shock_speed"] * setup.t_end
+    h = float(ps.h.max())
+    plateau = (x > x_shock / 3.0) & (x < x_shock - 2.0 * h)
+    assert plateau.sum() >= 20
+    assert np.abs(ps.rho[plateau] / NOH["rho_post"][1] - 1.0).max() < 0.05
+    assert ps.rho[plateau].mean() == pytest.approx(NOH["rho_post"][1], rel=0.01)
+    ahead = (x > x_shock + 4.0 * h) & (x < x.max() - 2.0 * h)  # away from the free ends
+    assert np.abs(ps.rho[ahead] - NOH["rho0"]).max() < 0.01
+    # the shocked gas is at rest with e = u0^2/2 (all kinetic energy turned into heat)
+    assert np.abs(ps.v[plateau, 0]).max() < 0.02
+    assert ps.e[plateau].mean() == pytest.approx(0.5 * NOH["u0"] ** 2, rel=0.01)
+    # shock front: half-way density crossing within one initial spacing of t/3
+    right = np.argsort(ps.x[:, 0])
+    right = right[ps.x[right, 0] > 0.0]
+    level = 0.5 * (NOH["rho_post"][1] + NOH["rho0"])
+    x_front = _crossing(ps.x[right, 0], ps.rho[right], level, 0.1, 0.4)
+    assert abs(x_front - x_shock) < setup.info["dx"]
+    # the pair work is the exact counterpart of the pair forces
+    e1 = solver.kinetic_energy() + solver.internal_energy()
+    assert abs(e1 - e0) <= 1e-12 * e0

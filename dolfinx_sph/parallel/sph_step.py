@@ -30,8 +30,9 @@ logger = logging.getLogger(__name__)
 
 #: Ghost fields refreshed after the drift (the kinematic pass reads them).
 MOTION_FIELDS = ("x", "v")
-#: Ghost fields refreshed after the material update (the force pass reads them).
-MATERIAL_FIELDS = ("rho", "h", "p", "c", "S")
+#: Ghost fields refreshed after the material update (the force pass reads them; e enters
+#: the artificial conductivity).
+MATERIAL_FIELDS = ("rho", "h", "e", "p", "c", "S")
 
 
 class DistributedSPH:
@@ -79,6 +80,7 @@ class DistributedSPH:
             raise ValueError(f"DistributedSPH: the solver rejected the particles of rank(s) "
                              f"{bad}" + (f": {error}" if error else ""))
         self.solver.has_strength = comm.allreduce(self.solver.has_strength, op=MPI.LOR)
+        self._rebuilt = False
         self.layer.adopt(self._storage())
 
     @property
@@ -94,20 +96,35 @@ class DistributedSPH:
         """
         if dt is None:
             dt = self.stable_dt()
+        self.compute_forces()
+        self.kick_drift(dt)
+        self.update_material(dt)
+        return dt
+
+    # The three stages of step(), for a driver that interleaves other parts (the FE solid
+    # and its coupling) between them; same arguments as the serial SPHSolver's.
+    def compute_forces(self, *, sources=None):
+        """Owned accelerations from owned + ghost neighbours; reactions on the sources."""
+        return self.solver.compute_forces(sources=sources)
+
+    def kick_drift(self, dt, *, dt_kick=None):
+        """Owned v and x, then the ghost positions and velocities (collective)."""
         solver = self.solver
-        solver.compute_forces()
-        solver.kick_drift(dt)
+        solver.kick_drift(dt, dt_kick=dt_kick)
         self.layer.owned("acc")[:] = solver.acc
-        rebuilt = self.layer.refresh(MOTION_FIELDS)
-        if rebuilt:
+        self._rebuilt = self.layer.refresh(MOTION_FIELDS)
+        if self._rebuilt:
             solver.ps.set_fields(self.layer.fields, n_owned=self.layer.n_owned)
             self.layer.adopt(self._storage())
             solver.invalidate_neighbours()
-        solver.update_material(dt)
-        if rebuilt:
+
+    def update_material(self, dt, *, sources=None):
+        """Owned rho, e, h, S, p, c, then the ghosts' material fields (collective)."""
+        solver = self.solver
+        solver.update_material(dt, sources=sources)
+        if self._rebuilt:
             solver.acc[:] = self.layer.owned("acc")
         self.layer.update_ghosts(MATERIAL_FIELDS)
-        return dt
 
     def run(self, n_steps, *, dt=None):
         """Take ``n_steps`` steps (collective); returns the time reached."""

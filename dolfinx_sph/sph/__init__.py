@@ -10,11 +10,12 @@ from .particles import (FIELD_NAMES, FLAG_FIXED, ParticleSet, box, cylinder, dis
                         from_meshio, from_points, in_mesh, lattice_points, merge, ring,
                         sphere)
 from .solver import ArtificialStress, SPHSolver, Sources
+from .symmetry import SymmetryPlane
 
 __all__ = [
     "ArtificialStress", "CUBIC_SPLINE", "FIELD_NAMES", "FLAG_FIXED", "ParticleSet",
-    "SPHSolver", "SUPPORT", "Sources", "VerletList", "WENDLAND_C2", "box", "cell_sort_order",
-    "cross_pairs", "cylinder", "disk", "from_meshio", "from_points", "in_mesh",
-    "kernel_gradient_factor", "kernel_value", "lattice_points", "merge",
+    "SPHSolver", "SUPPORT", "Sources", "SymmetryPlane", "VerletList", "WENDLAND_C2", "box",
+    "cell_sort_order", "cross_pairs", "cylinder", "disk", "from_meshio", "from_points",
+    "in_mesh", "kernel_gradient_factor", "kernel_value", "lattice_points", "merge",
     "neighbour_pairs", "ring", "sphere",
 ]

@@ -35,6 +35,7 @@ Libersky et al., J. Comput. Phys. 109 (1993) 67 for the solid form), with
   (m_j / rho_ij) (v_j - v_i) W_ij``.
 """
 
+import functools
 import math
 
 import numpy as np
@@ -141,216 +142,351 @@ def artificial_stress(dim, n, epsilon, P, rho, out):
                             out[i, a, b] += r * V[a, k] * V[b, k]
 
 
-@njit(parallel=True, cache=True)
-def force_pass(kind, dim, nq, offsets, indices,
-               xq, vq, mq, rhoq, hq, cq, Pq, Rq, eq, pq,
-               xn, vn, mn, rhon, hn, cn, Pn, Rn, en, pn,
-               alpha, beta, use_R, n_exp, inv_wdp, xsph_eps, alpha_u,
-               acc, de, xsph, accumulate, as_force):
-    """Momentum, viscous heating and XSPH sums of the first nq query particles.
+@njit(inline="always")
+def _gradient_factor(kind, dim, norm, q, hij):
+    """F of a pair with grad_i W_ij = F (x_i - x_j), from q = r/h_ij."""
+    hd = hij
+    for _ in range(dim + 1):
+        hd *= hij
+    return norm / hd * dshape_over_q(kind, dim, q)
 
-    Args:
-        kind, dim: kernel code and dimension.
-        nq: number of query particles.
-        offsets, indices: CSR neighbour list of the query particles into the neighbour
-            arrays.
-        xq..Rq: query arrays (position, velocity, mass, density, h, sound speed,
-            P = sigma/rho^2 (N, dim, dim), artificial stress R (N, dim, dim)).
-        xn..Rn: neighbour arrays, same meaning.
-        alpha, beta: artificial viscosity coefficients.
-        use_R: add the artificial stress term.
-        n_exp: exponent n of f_ij^n (integer).
-        inv_wdp: 1 / w(dp / h), the kernel shape at the initial spacing.
-        xsph_eps: XSPH coefficient (0: not computed).
-        alpha_u: artificial conductivity coefficient (0: not computed).
-        acc: (nq, dim) out: acceleration, or force if as_force.
-        de: (nq,) out: viscous heating rate, J/(kg s) (or power, W, if as_force).
-        xsph: (nq, dim) out: XSPH velocity correction (if xsph_eps > 0).
-        accumulate: add to the outputs instead of overwriting them.
-        as_force: multiply the query outputs by the query mass (force, power).
+
+@njit(inline="always")
+def _viscosity(alpha, beta, vr, r2, hij, ci, cj, rhoi, rhoj):
+    """Monaghan's Pi_ij for a pair with v_ij . x_ij = vr (0 for separating pairs)."""
+    if vr >= 0.0:
+        return 0.0
+    mu = hij * vr / (r2 + ETA_AV * hij * hij)
+    return (-alpha * 0.5 * (ci + cj) * mu + beta * mu * mu) / (0.5 * (rhoi + rhoj))
+
+
+@njit(inline="always")
+def _stress_factor(kind, dim, q, inv_wdp, n_exp):
+    """f_ij^n = (W(r_ij) / W(dp))^n of the artificial stress."""
+    f = shape(kind, dim, q) * inv_wdp
+    fn = 1.0
+    for _ in range(n_exp):
+        fn *= f
+    return fn
+
+
+@functools.lru_cache(maxsize=None)
+def specialised(kind, dim):
+    """The pair passes compiled for one kernel and dimension.
+
+    ``kind`` and ``dim`` are compile-time constants of the returned functions (closure
+    variables), so the dimension branches are folded and the short loops unrolled; numba
+    caches each specialisation separately (the closure values are part of the cache key).
+
+    Returns:
+        (force_pass, material_pass, density_sum) njit functions; their arguments are
+        those of the module-level wrappers without ``kind, dim``.
     """
-    norm = kernel_norm(kind, dim)
-    use_av = alpha > 0.0 or beta > 0.0
-    use_xsph = xsph_eps > 0.0
-    use_cond = alpha_u > 0.0
-    for i in prange(nq):
-        a0 = 0.0
-        a1 = 0.0
-        a2 = 0.0
-        x0 = 0.0
-        x1 = 0.0
-        x2 = 0.0
-        heat = 0.0
-        for k in range(offsets[i], offsets[i + 1]):
-            j = indices[k]
-            d0 = xq[i, 0] - xn[j, 0]
-            d1 = xq[i, 1] - xn[j, 1] if dim >= 2 else 0.0
-            d2 = xq[i, 2] - xn[j, 2] if dim == 3 else 0.0
-            r2 = d0 * d0 + d1 * d1 + d2 * d2
-            hij = 0.5 * (hq[i] + hn[j])
-            q = math.sqrt(r2) / hij
-            if q >= 2.0:
-                continue
-            hd = hij
-            for _ in range(dim + 1):
-                hd *= hij
-            F = norm / hd * dshape_over_q(kind, dim, q)
-            mj = mn[j]
-            # stress term (P_i + P_j) . r_ij
-            t0 = (Pq[i, 0, 0] + Pn[j, 0, 0]) * d0
-            t1 = 0.0
-            t2 = 0.0
-            if dim >= 2:
-                t0 += (Pq[i, 0, 1] + Pn[j, 0, 1]) * d1
-                t1 = (Pq[i, 1, 0] + Pn[j, 1, 0]) * d0 + (Pq[i, 1, 1] + Pn[j, 1, 1]) * d1
-            if dim == 3:
-                t0 += (Pq[i, 0, 2] + Pn[j, 0, 2]) * d2
-                t1 += (Pq[i, 1, 2] + Pn[j, 1, 2]) * d2
-                t2 = ((Pq[i, 2, 0] + Pn[j, 2, 0]) * d0 + (Pq[i, 2, 1] + Pn[j, 2, 1]) * d1
-                      + (Pq[i, 2, 2] + Pn[j, 2, 2]) * d2)
-            if use_R:
-                f = shape(kind, dim, q) * inv_wdp
-                fn = 1.0
-                for _ in range(n_exp):
-                    fn *= f
-                s0 = (Rq[i, 0, 0] + Rn[j, 0, 0]) * d0
-                s1 = 0.0
-                s2 = 0.0
+    @njit(parallel=True, cache=True)
+    def force_pass(nq, offsets, indices,
+                   xq, vq, mq, rhoq, hq, cq, Pq, Rq, eq, pq,
+                   xn, vn, mn, rhon, hn, cn, Pn, Rn, en, pn,
+                   alpha, beta, use_R, n_exp, inv_wdp, xsph_eps, alpha_u,
+                   acc, de, xsph, accumulate, as_force):
+        """Momentum, conductivity and XSPH sums of the first nq query particles.
+
+        Args:
+            nq: number of query particles.
+            offsets, indices: CSR neighbour list of the query particles into the neighbour
+                arrays.
+            xq..pq: query arrays (position, velocity, mass, density, h, sound speed,
+                P = sigma/rho^2 (N, dim, dim), artificial stress R (N, dim, dim), specific
+                energy, pressure).
+            xn..pn: neighbour arrays, same meaning.
+            alpha, beta: artificial viscosity coefficients.
+            use_R: add the artificial stress term.
+            n_exp: exponent n of f_ij^n (integer).
+            inv_wdp: 1 / w(dp / h), the kernel shape at the initial spacing.
+            xsph_eps: XSPH coefficient (0: not computed).
+            alpha_u: artificial conductivity coefficient (0: not computed).
+            acc: (nq, dim) out: acceleration, or force if as_force.
+            de: (nq,) out: conductivity heating rate, J/(kg s) (if alpha_u > 0).
+            xsph: (nq, dim) out: XSPH velocity correction (if xsph_eps > 0).
+            accumulate: add to the outputs instead of overwriting them.
+            as_force: multiply the accelerations by the query mass (force).
+        """
+        norm = kernel_norm(kind, dim)
+        use_av = alpha > 0.0 or beta > 0.0
+        use_xsph = xsph_eps > 0.0
+        use_cond = alpha_u > 0.0
+        for i in prange(nq):
+            a0 = 0.0
+            a1 = 0.0
+            a2 = 0.0
+            x0 = 0.0
+            x1 = 0.0
+            x2 = 0.0
+            heat = 0.0
+            for k in range(offsets[i], offsets[i + 1]):
+                j = indices[k]
+                d0 = xq[i, 0] - xn[j, 0]
+                d1 = xq[i, 1] - xn[j, 1] if dim >= 2 else 0.0
+                d2 = xq[i, 2] - xn[j, 2] if dim == 3 else 0.0
+                r2 = d0 * d0 + d1 * d1 + d2 * d2
+                hij = 0.5 * (hq[i] + hn[j])
+                q = math.sqrt(r2) / hij
+                if q >= 2.0:
+                    continue
+                F = _gradient_factor(kind, dim, norm, q, hij)
+                mj = mn[j]
+                # stress term (P_i + P_j) . x_ij
+                t0 = (Pq[i, 0, 0] + Pn[j, 0, 0]) * d0
+                t1 = 0.0
+                t2 = 0.0
                 if dim >= 2:
-                    s0 += (Rq[i, 0, 1] + Rn[j, 0, 1]) * d1
-                    s1 = (Rq[i, 1, 0] + Rn[j, 1, 0]) * d0 + (Rq[i, 1, 1] + Rn[j, 1, 1]) * d1
+                    t0 += (Pq[i, 0, 1] + Pn[j, 0, 1]) * d1
+                    t1 = (Pq[i, 1, 0] + Pn[j, 1, 0]) * d0 + (Pq[i, 1, 1] + Pn[j, 1, 1]) * d1
                 if dim == 3:
-                    s0 += (Rq[i, 0, 2] + Rn[j, 0, 2]) * d2
-                    s1 += (Rq[i, 1, 2] + Rn[j, 1, 2]) * d2
-                    s2 = ((Rq[i, 2, 0] + Rn[j, 2, 0]) * d0 + (Rq[i, 2, 1] + Rn[j, 2, 1]) * d1
-                          + (Rq[i, 2, 2] + Rn[j, 2, 2]) * d2)
-                t0 += fn * s0
-                t1 += fn * s1
-                t2 += fn * s2
-            vd0 = vq[i, 0] - vn[j, 0]
-            vd1 = vq[i, 1] - vn[j, 1] if dim >= 2 else 0.0
-            vd2 = vq[i, 2] - vn[j, 2] if dim == 3 else 0.0
-            if use_av:
-                vr = vd0 * d0 + vd1 * d1 + vd2 * d2
-                if vr < 0.0:
-                    mu = hij * vr / (r2 + ETA_AV * hij * hij)
-                    visc = ((-alpha * 0.5 * (cq[i] + cn[j]) * mu + beta * mu * mu)
-                            / (0.5 * (rhoq[i] + rhon[j])))
+                    t0 += (Pq[i, 0, 2] + Pn[j, 0, 2]) * d2
+                    t1 += (Pq[i, 1, 2] + Pn[j, 1, 2]) * d2
+                    t2 = ((Pq[i, 2, 0] + Pn[j, 2, 0]) * d0 + (Pq[i, 2, 1] + Pn[j, 2, 1]) * d1
+                          + (Pq[i, 2, 2] + Pn[j, 2, 2]) * d2)
+                if use_R:
+                    fn = _stress_factor(kind, dim, q, inv_wdp, n_exp)
+                    s0 = (Rq[i, 0, 0] + Rn[j, 0, 0]) * d0
+                    s1 = 0.0
+                    s2 = 0.0
+                    if dim >= 2:
+                        s0 += (Rq[i, 0, 1] + Rn[j, 0, 1]) * d1
+                        s1 = (Rq[i, 1, 0] + Rn[j, 1, 0]) * d0 + (Rq[i, 1, 1] + Rn[j, 1, 1]) * d1
+                    if dim == 3:
+                        s0 += (Rq[i, 0, 2] + Rn[j, 0, 2]) * d2
+                        s1 += (Rq[i, 1, 2] + Rn[j, 1, 2]) * d2
+                        s2 = ((Rq[i, 2, 0] + Rn[j, 2, 0]) * d0 + (Rq[i, 2, 1] + Rn[j, 2, 1]) * d1
+                              + (Rq[i, 2, 2] + Rn[j, 2, 2]) * d2)
+                    t0 += fn * s0
+                    t1 += fn * s1
+                    t2 += fn * s2
+                vd0 = vq[i, 0] - vn[j, 0]
+                vd1 = vq[i, 1] - vn[j, 1] if dim >= 2 else 0.0
+                vd2 = vq[i, 2] - vn[j, 2] if dim == 3 else 0.0
+                if use_av:
+                    visc = _viscosity(alpha, beta, vd0 * d0 + vd1 * d1 + vd2 * d2, r2, hij,
+                                      cq[i], cn[j], rhoq[i], rhon[j])
                     t0 -= visc * d0
                     t1 -= visc * d1
                     t2 -= visc * d2
-                    heat += 0.5 * mj * visc * F * vr
-            if use_cond:
-                rhom = 0.5 * (rhoq[i] + rhon[j])
-                vsig = math.sqrt(abs(pq[i] - pn[j]) / rhom)
-                heat += mj * alpha_u * vsig * (eq[i] - en[j]) / rhom * F * math.sqrt(r2)
-            a0 += mj * F * t0
-            a1 += mj * F * t1
-            a2 += mj * F * t2
-            if use_xsph:
-                w = mj / (0.5 * (rhoq[i] + rhon[j])) * norm / (hd / (hij * hij)) * shape(
-                    kind, dim, q)
-                x0 -= w * vd0
-                x1 -= w * vd1
-                x2 -= w * vd2
-        scale = mq[i] if as_force else 1.0
-        if not accumulate:
-            for a in range(dim):
-                acc[i, a] = 0.0
-            de[i] = 0.0
-            if use_xsph:
-                for a in range(dim):
-                    xsph[i, a] = 0.0
-        acc[i, 0] += scale * a0
-        if dim >= 2:
-            acc[i, 1] += scale * a1
-        if dim == 3:
-            acc[i, 2] += scale * a2
-        de[i] += scale * heat
-        if use_xsph:
-            xsph[i, 0] += xsph_eps * x0
-            if dim >= 2:
-                xsph[i, 1] += xsph_eps * x1
-            if dim == 3:
-                xsph[i, 2] += xsph_eps * x2
-
-
-@njit(parallel=True, cache=True)
-def kinematic_pass(kind, dim, nq, offsets, indices, xq, vq, hq,
-                   xn, vn, mn, rhon, hn, full_L, L, drho, accumulate):
-    """Velocity gradient L (if full_L) and continuity density rate of nq query particles.
-
-    Args:
-        kind, dim: kernel code and dimension.
-        nq, offsets, indices: query count and CSR neighbour list.
-        xq, vq, hq: query position, velocity, smoothing length.
-        xn, vn, mn, rhon, hn: neighbour position, velocity, mass, density, h.
-        full_L: compute L; otherwise only drho (fluids need no velocity gradient).
-        L: (nq, 3, 3) out: velocity gradient dv_a/dx_b (entries beyond dim untouched).
-        drho: (nq,) out: density rate, kg/(m^3 s).
-        accumulate: add to the outputs instead of overwriting them.
-    """
-    norm = kernel_norm(kind, dim)
-    for i in prange(nq):
-        g00 = 0.0
-        g01 = 0.0
-        g02 = 0.0
-        g10 = 0.0
-        g11 = 0.0
-        g12 = 0.0
-        g20 = 0.0
-        g21 = 0.0
-        g22 = 0.0
-        dr = 0.0
-        for k in range(offsets[i], offsets[i + 1]):
-            j = indices[k]
-            d0 = xq[i, 0] - xn[j, 0]
-            d1 = xq[i, 1] - xn[j, 1] if dim >= 2 else 0.0
-            d2 = xq[i, 2] - xn[j, 2] if dim == 3 else 0.0
-            r2 = d0 * d0 + d1 * d1 + d2 * d2
-            hij = 0.5 * (hq[i] + hn[j])
-            q = math.sqrt(r2) / hij
-            if q >= 2.0:
-                continue
-            hd = hij
-            for _ in range(dim + 1):
-                hd *= hij
-            F = norm / hd * dshape_over_q(kind, dim, q)
-            u0 = vn[j, 0] - vq[i, 0]
-            u1 = vn[j, 1] - vq[i, 1] if dim >= 2 else 0.0
-            u2 = vn[j, 2] - vq[i, 2] if dim == 3 else 0.0
-            mF = mn[j] * F
-            dr -= mF * (u0 * d0 + u1 * d1 + u2 * d2)
-            if full_L:
-                vF = mF / rhon[j]
-                g00 += vF * u0 * d0
-                g01 += vF * u0 * d1
-                g02 += vF * u0 * d2
-                g10 += vF * u1 * d0
-                g11 += vF * u1 * d1
-                g12 += vF * u1 * d2
-                g20 += vF * u2 * d0
-                g21 += vF * u2 * d1
-                g22 += vF * u2 * d2
-        if not accumulate:
-            drho[i] = 0.0
-        drho[i] += dr
-        if full_L:
+                if use_cond:
+                    rhom = 0.5 * (rhoq[i] + rhon[j])
+                    vsig = math.sqrt(abs(pq[i] - pn[j]) / rhom)
+                    heat += mj * alpha_u * vsig * (eq[i] - en[j]) / rhom * F * math.sqrt(r2)
+                a0 += mj * F * t0
+                a1 += mj * F * t1
+                a2 += mj * F * t2
+                if use_xsph:
+                    w = mj / (0.5 * (rhoq[i] + rhon[j])) * norm / (hij ** dim) * shape(
+                        kind, dim, q)
+                    x0 -= w * vd0
+                    x1 -= w * vd1
+                    x2 -= w * vd2
+            scale = mq[i] if as_force else 1.0
             if not accumulate:
-                for a in range(3):
-                    for b in range(3):
-                        L[i, a, b] = 0.0
-            L[i, 0, 0] += g00
+                for a in range(dim):
+                    acc[i, a] = 0.0
+                if use_cond:
+                    de[i] = 0.0
+                if use_xsph:
+                    for a in range(dim):
+                        xsph[i, a] = 0.0
+            acc[i, 0] += scale * a0
             if dim >= 2:
-                L[i, 0, 1] += g01
-                L[i, 1, 0] += g10
-                L[i, 1, 1] += g11
+                acc[i, 1] += scale * a1
             if dim == 3:
-                L[i, 0, 2] += g02
-                L[i, 1, 2] += g12
-                L[i, 2, 0] += g20
-                L[i, 2, 1] += g21
-                L[i, 2, 2] += g22
+                acc[i, 2] += scale * a2
+            if use_cond:
+                de[i] += heat
+            if use_xsph:
+                xsph[i, 0] += xsph_eps * x0
+                if dim >= 2:
+                    xsph[i, 1] += xsph_eps * x1
+                if dim == 3:
+                    xsph[i, 2] += xsph_eps * x2
+
+    @njit(parallel=True, cache=True)
+    def material_pass(nq, offsets, indices,
+                      xq, vq, hq, voq, rhoq, cq, Pq, Rq, pq,
+                      xn, vn, mn, rhon, hn, von, cn,
+                      do_work, full_L, alpha, beta, use_R, n_exp, inv_wdp,
+                      work, work_dev, L, drho, accumulate):
+        """Pair work of the last force pass and the kinematic rates, at its positions.
+
+        The positions ``x`` are those of the force pass; ``vo`` are its velocities
+        (v_{n-1/2}) and ``v`` the velocities after the kick (v_{n+1/2}).
+
+        *Work* (if do_work), the exact counterpart of :func:`force_pass`'s momentum sum with
+        the mid-step velocity ``vbar = (vo + v)/2``::
+
+            work_i = -sum_j m_j vbar_ij . (P_i + f_ij^n R_i - Pi_ij/2 I) grad_i W_ij
+
+        summed over i with the masses it is minus the power of the pair forces over the
+        kick, so ``kinetic(v) + sum m e`` changes by round-off only. ``work_dev`` is its
+        deviatoric part ``-sum_j m_j vbar_ij . (S_i/rho_i^2) grad_i W_ij``. The viscosity
+        Pi_ij is that of the force pass (velocities ``vo``).
+
+        *Kinematics* with v_{n+1/2}: ``drho_i = sum_j m_j (v_i - v_j) . grad_i W_ij`` and, if
+        full_L, ``L_i = sum_j (m_j / rho_j) (v_j - v_i) (x) grad_i W_ij``.
+
+        Args:
+            nq, offsets, indices: query count and CSR neighbour list.
+            xq, vq, hq, voq: query position, velocity after and before the kick, h.
+            rhoq, cq, Pq, Rq, pq: query density, sound speed, P = sigma/rho^2, artificial
+                stress and pressure of the force pass.
+            xn, vn, mn, rhon, hn, von, cn: neighbour arrays, same meaning.
+            do_work, full_L: compute the work; the velocity gradient (else only drho).
+            alpha, beta, use_R, n_exp, inv_wdp: as in :func:`force_pass`.
+            work, work_dev: (nq,) out: specific work rates, W/kg.
+            L: (nq, 3, 3) out: velocity gradient (entries beyond dim untouched).
+            drho: (nq,) out: density rate, kg/(m^3 s).
+            accumulate: add to the outputs instead of overwriting them.
+        """
+        norm = kernel_norm(kind, dim)
+        use_av = alpha > 0.0 or beta > 0.0
+        for i in prange(nq):
+            # T = sum_j m_j F (vbar_j - vbar_i) (x) x_ij, U the same weighted by f^n,
+            # G = sum_j (m_j/rho_j) F (v_j - v_i) (x) x_ij
+            T00 = T01 = T02 = T10 = T11 = T12 = T20 = T21 = T22 = 0.0
+            U00 = U01 = U02 = U10 = U11 = U12 = U20 = U21 = U22 = 0.0
+            g00 = g01 = g02 = g10 = g11 = g12 = g20 = g21 = g22 = 0.0
+            wv = 0.0
+            dr = 0.0
+            for k in range(offsets[i], offsets[i + 1]):
+                j = indices[k]
+                d0 = xq[i, 0] - xn[j, 0]
+                d1 = xq[i, 1] - xn[j, 1] if dim >= 2 else 0.0
+                d2 = xq[i, 2] - xn[j, 2] if dim == 3 else 0.0
+                r2 = d0 * d0 + d1 * d1 + d2 * d2
+                hij = 0.5 * (hq[i] + hn[j])
+                q = math.sqrt(r2) / hij
+                if q >= 2.0:
+                    continue
+                mF = mn[j] * _gradient_factor(kind, dim, norm, q, hij)
+                u0 = vn[j, 0] - vq[i, 0]
+                u1 = vn[j, 1] - vq[i, 1] if dim >= 2 else 0.0
+                u2 = vn[j, 2] - vq[i, 2] if dim == 3 else 0.0
+                dr -= mF * (u0 * d0 + u1 * d1 + u2 * d2)
+                if full_L:
+                    vF = mF / rhon[j]
+                    g00 += vF * u0 * d0
+                    g01 += vF * u0 * d1
+                    g02 += vF * u0 * d2
+                    g10 += vF * u1 * d0
+                    g11 += vF * u1 * d1
+                    g12 += vF * u1 * d2
+                    g20 += vF * u2 * d0
+                    g21 += vF * u2 * d1
+                    g22 += vF * u2 * d2
+                if do_work:
+                    o0 = voq[i, 0] - von[j, 0]
+                    o1 = voq[i, 1] - von[j, 1] if dim >= 2 else 0.0
+                    o2 = voq[i, 2] - von[j, 2] if dim == 3 else 0.0
+                    # vbar_j - vbar_i
+                    w0 = 0.5 * (u0 - o0)
+                    w1 = 0.5 * (u1 - o1)
+                    w2 = 0.5 * (u2 - o2)
+                    T00 += mF * w0 * d0
+                    T01 += mF * w0 * d1
+                    T02 += mF * w0 * d2
+                    T10 += mF * w1 * d0
+                    T11 += mF * w1 * d1
+                    T12 += mF * w1 * d2
+                    T20 += mF * w2 * d0
+                    T21 += mF * w2 * d1
+                    T22 += mF * w2 * d2
+                    if use_R:
+                        fn = mF * _stress_factor(kind, dim, q, inv_wdp, n_exp)
+                        U00 += fn * w0 * d0
+                        U01 += fn * w0 * d1
+                        U02 += fn * w0 * d2
+                        U10 += fn * w1 * d0
+                        U11 += fn * w1 * d1
+                        U12 += fn * w1 * d2
+                        U20 += fn * w2 * d0
+                        U21 += fn * w2 * d1
+                        U22 += fn * w2 * d2
+                    if use_av:
+                        visc = _viscosity(alpha, beta, o0 * d0 + o1 * d1 + o2 * d2, r2, hij,
+                                          cq[i], cn[j], rhoq[i], rhon[j])
+                        wv -= 0.5 * visc * mF * (w0 * d0 + w1 * d1 + w2 * d2)
+            if not accumulate:
+                drho[i] = 0.0
+                if do_work:
+                    work[i] = 0.0
+                    work_dev[i] = 0.0
+                if full_L:
+                    for a in range(3):
+                        for b in range(3):
+                            L[i, a, b] = 0.0
+            drho[i] += dr
+            if full_L:
+                L[i, 0, 0] += g00
+                if dim >= 2:
+                    L[i, 0, 1] += g01
+                    L[i, 1, 0] += g10
+                    L[i, 1, 1] += g11
+                if dim == 3:
+                    L[i, 0, 2] += g02
+                    L[i, 1, 2] += g12
+                    L[i, 2, 0] += g20
+                    L[i, 2, 1] += g21
+                    L[i, 2, 2] += g22
+            if do_work:
+                wp = Pq[i, 0, 0] * T00
+                tr = T00
+                if dim >= 2:
+                    wp += Pq[i, 0, 1] * T01 + Pq[i, 1, 0] * T10 + Pq[i, 1, 1] * T11
+                    tr += T11
+                if dim == 3:
+                    wp += (Pq[i, 0, 2] * T02 + Pq[i, 1, 2] * T12 + Pq[i, 2, 0] * T20
+                           + Pq[i, 2, 1] * T21 + Pq[i, 2, 2] * T22)
+                    tr += T22
+                wr = 0.0
+                if use_R:
+                    wr = Rq[i, 0, 0] * U00
+                    if dim >= 2:
+                        wr += Rq[i, 0, 1] * U01 + Rq[i, 1, 0] * U10 + Rq[i, 1, 1] * U11
+                    if dim == 3:
+                        wr += (Rq[i, 0, 2] * U02 + Rq[i, 1, 2] * U12 + Rq[i, 2, 0] * U20
+                               + Rq[i, 2, 1] * U21 + Rq[i, 2, 2] * U22)
+                work[i] += wp + wr + wv
+                # P = -p/rho^2 I + S/rho^2: the deviatoric part adds back the pressure term
+                work_dev[i] += wp + pq[i] / (rhoq[i] * rhoq[i]) * tr
+
+    @njit(parallel=True, cache=True)
+    def density_sum(nq, offsets, indices, xq, hq, xn, mn, hn, out):
+        """out[i] += sum_j m_j W_ij over the listed neighbours j (no self term), i < nq."""
+        norm = kernel_norm(kind, dim)
+        for i in prange(nq):
+            s = 0.0
+            for k in range(offsets[i], offsets[i + 1]):
+                j = indices[k]
+                r2 = 0.0
+                for a in range(dim):
+                    r2 += (xq[i, a] - xn[j, a]) ** 2
+                hij = 0.5 * (hq[i] + hn[j])
+                s += mn[j] * norm / hij**dim * shape(kind, dim, math.sqrt(r2) / hij)
+            out[i] += s
+
+    return force_pass, material_pass, density_sum
+
+
+def force_pass(kind, dim, *args):
+    """Momentum, conductivity and XSPH sums; see ``specialised(kind, dim)[0]``."""
+    specialised(kind, dim)[0](*args)
+
+
+def material_pass(kind, dim, *args):
+    """Pair work and kinematic rates; see ``specialised(kind, dim)[1]``."""
+    specialised(kind, dim)[1](*args)
+
+
+def density_sum(kind, dim, *args):
+    """out[i] += sum_j m_j W_ij over listed neighbours; see ``specialised(kind, dim)[2]``."""
+    specialised(kind, dim)[2](*args)
 
 
 @njit(parallel=True, cache=True)
@@ -374,17 +510,8 @@ def moment_matrix(kind, dim, n, offsets, indices, x, m, rho, h, out):
                     out[i, a, b] += vol * (x[j, a] - x[i, a]) * F * (x[i, b] - x[j, b])
 
 
-@njit(parallel=True, cache=True)
 def summation_density(kind, dim, n, offsets, indices, x, m, h, out):
-    """out[i] = sum_j m_j W_ij including the self term (kernel normalisation check)."""
-    norm = kernel_norm(kind, dim)
-    for i in prange(n):
-        s = m[i] * norm / h[i] ** dim * shape(kind, dim, 0.0)
-        for k in range(offsets[i], offsets[i + 1]):
-            j = indices[k]
-            r2 = 0.0
-            for a in range(dim):
-                r2 += (x[i, a] - x[j, a]) ** 2
-            hij = 0.5 * (h[i] + h[j])
-            s += m[j] * norm / hij**dim * shape(kind, dim, math.sqrt(r2) / hij)
-        out[i] = s
+    """out[i] = sum_j m_j W_ij including the self term, for i < n."""
+    out[:n] = m[:n] * kernel_norm(kind, dim) / h[:n] ** dim * shape(kind, dim, 0.0)
+    density_sum(kind, dim, n, offsets, indices, x, h, x, m, h, out)
+

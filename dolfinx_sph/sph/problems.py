@@ -91,8 +91,12 @@ def sod_shock_tube(*, n_left=400, eta=1.3, n_wall=4, kernel="cubic_spline"):
                  dict(dx_left=dxl, dx_right=dxr))
 
 
-def noh_1d(*, n=400, eta=1.3, t_end=0.6, kernel="cubic_spline"):
+def noh_1d(*, n=200, eta=1.3, t_end=0.6, kernel="cubic_spline"):
     """1-D Noh problem on [-1, 1]: u = -sign(x), rho 1, e = 0, gamma 5/3.
+
+    Options: summation density with constant h (h/dx grows to 4 eta in the shocked gas),
+    viscosity alpha 1, beta 2 and Price's conductivity 1. With the exact pair-work energy
+    (docs/sph.md) the wall heating stays within a few dx of the origin.
 
     Args:
         n: number of particles.
@@ -104,7 +108,7 @@ def noh_1d(*, n=400, eta=1.3, t_end=0.6, kernel="cubic_spline"):
     ps = box([-1.0], [1.0], dx, NOH["rho0"], eta=eta)
     ps.v[:, 0] = -NOH["u0"] * np.sign(ps.x[:, 0])
     return Setup(ps, _gas_table(NOH["gamma"]),
-                 dict(kernel=kernel, alpha=1.0, beta=2.0, evolve_h=True, density="summation",
+                 dict(kernel=kernel, alpha=1.0, beta=2.0, density="summation",
                       conductivity=1.0), t_end, dict(dx=dx))
 
 

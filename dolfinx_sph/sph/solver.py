@@ -24,11 +24,12 @@ import numpy as np
 
 from ..materials import eos_update, update_points
 from ..materials.layout import KIND_STRENGTH, P_G, STRENGTH_NONE
-from .equations import (artificial_stress, force_pass, kinematic_pass, stress_over_rho2,
-                        summation_density)
+from .equations import (artificial_stress, density_sum, force_pass, material_pass,
+                        stress_over_rho2, summation_density)
 from .kernels import SUPPORT, kernel_code, shape
 from .neighbours import VerletList, cell_sort_order, cross_pairs, neighbour_pairs
 from .particles import FLAG_FIXED
+from .symmetry import Images, check_planes
 
 logger = logging.getLogger(__name__)
 
@@ -112,6 +113,8 @@ class SPHSolver:
         reorder: sort particles by cell at each neighbour-list build (memory locality;
             owned stay before ghosts, global ids follow their particles).
         allow_overlap: only warn (instead of raising) when bodies overlap at start.
+        symmetry: sequence of :class:`SymmetryPlane` (mirror particles; serial set-ups:
+            the images are made from the particles this solver holds).
 
     Raises:
         ValueError: on bad particles (see ParticleSet.validate) or overlapping bodies.
@@ -120,8 +123,9 @@ class SPHSolver:
     def __init__(self, particles, table, *, kernel="cubic_spline", alpha=DEFAULT_ALPHA,
                  beta=DEFAULT_BETA, artificial_stress=None, xsph=0.0, evolve_h=False,
                  cfl=DEFAULT_CFL, skin_factor=0.3, reorder=True, allow_overlap=False,
-                 density="continuity", conductivity=0.0):
+                 density="continuity", conductivity=0.0, symmetry=()):
         particles.validate()
+        self.symmetry = check_planes(symmetry, particles.dim)
         if density not in ("continuity", "summation"):
             raise ValueError(f"SPHSolver: density must be 'continuity' or 'summation', got "
                              f"{density!r}")
@@ -144,6 +148,12 @@ class SPHSolver:
         self.time = 0.0
         self.n_steps = 0
         self.last_permutation = None
+        self._x_old = None
+        self._v_old = None
+        self._gid_old = None
+        self._images_old = None
+        self._old_valid = False
+        self._dt_kick = 0.0
         self.timings = {"search": 0.0, "forces": 0.0, "kinematics": 0.0, "material": 0.0}
         self._check_overlap(allow_overlap)
         n = particles.n
@@ -180,10 +190,13 @@ class SPHSolver:
             (1, dim, dim))
         if self.acc.shape[0] != no:
             self.acc = np.zeros((no, dim))
-        self._de = np.zeros(no)
+        self._de = np.zeros(no) if self.alpha_u > 0 else np.zeros(1)
+        self._work = np.zeros(no)
+        self._work_dev = np.zeros(no)
         self._xsph = np.zeros((no, dim)) if self.xsph > 0 else np.zeros((1, dim))
         self._L = np.zeros((no, 3, 3))
         self._drho = np.zeros(no)
+        self._old_valid = False  # P and R were reallocated
 
     def _inv_wdp(self):
         q0 = 1.0 / self.ps.eta
@@ -192,6 +205,7 @@ class SPHSolver:
     def invalidate_neighbours(self):
         """Force a neighbour-list rebuild (call after ghosts or particles changed)."""
         self.neighbours.invalidate()
+        self._old_valid = False
 
     def _update_neighbours(self, check_drift):
         """Rebuild the list if needed (the drift check only after particles moved)."""
@@ -209,7 +223,12 @@ class SPHSolver:
             order = cell_sort_order(ps.x, ps.h, ps.n_owned,
                                     skin=self.neighbours.skin_factor * float(ps.h.max()))
             ps.permute(order)
-            self.acc = np.ascontiguousarray(self.acc[order[: ps.n_owned]])
+            own = order[: ps.n_owned]
+            self.acc = np.ascontiguousarray(self.acc[own])
+            self._work = np.ascontiguousarray(self._work[own])
+            self._work_dev = np.ascontiguousarray(self._work_dev[own])
+            self._L = np.ascontiguousarray(self._L[own])
+            self._drho = np.ascontiguousarray(self._drho[own])
             self.last_permutation = order
         self.neighbours.build(ps.x, ps.h, ps.n_owned)
         self.timings["search"] += time.perf_counter() - t0
@@ -219,6 +238,9 @@ class SPHSolver:
     def compute_forces(self, *, sources=None):
         """Accelerations of the owned particles at the current state (and source reactions).
 
+        The state of the pass (positions, velocities, P = sigma/rho^2, R) is kept for the
+        pair work of :meth:`update_material`.
+
         Returns:
             (Ns, dim) force on each source (the exact reaction), or None without sources.
         """
@@ -226,12 +248,8 @@ class SPHSolver:
         ps = self.ps
         dim = ps.dim
         t0 = time.perf_counter()
-        stress_over_rho2(dim, ps.n, ps.p, ps.S, ps.rho, self._P)
-        use_R = self.art_stress is not None
-        eps = self.art_stress.epsilon if use_R else 0.0
-        nexp = self.art_stress.n if use_R else 0
-        if use_R:
-            artificial_stress(dim, ps.n, eps, self._P, ps.rho, self._R)
+        self._stress_terms()
+        use_R, eps, nexp = self._art_stress_options()
         inv_wdp = self._inv_wdp()
         nb = self.neighbours
         force_pass(self.kernel, dim, ps.n_owned, nb.offsets, nb.indices,
@@ -242,8 +260,46 @@ class SPHSolver:
         reaction = None
         if sources is not None and len(sources):
             reaction = self._source_forces(sources, use_R, eps, nexp, inv_wdp)
+        if self.symmetry:
+            self._images_old = self._images(ps.x, ps.v)
+            self._image_forces(self._images_old, use_R, nexp, inv_wdp)
+        self._x_old = ps.x.copy()
+        self._v_old = ps.v.copy()
+        self._gid_old = ps.gid  # set_fields and permute replace the array, never modify it
+        self._old_valid = True
         self.timings["forces"] += time.perf_counter() - t0
         return reaction
+
+    def _art_stress_options(self):
+        if self.art_stress is None:
+            return False, 0.0, 0
+        return True, self.art_stress.epsilon, self.art_stress.n
+
+    def _stress_terms(self):
+        """P = sigma/rho^2 and the artificial stress R of all particles at their state."""
+        ps = self.ps
+        stress_over_rho2(ps.dim, ps.n, ps.p, ps.S, ps.rho, self._P)
+        use_R, eps, _ = self._art_stress_options()
+        if use_R:
+            artificial_stress(ps.dim, ps.n, eps, self._P, ps.rho, self._R)
+
+    def _images(self, x, v):
+        """Mirror images of all particles at positions x, velocities v (current P, R)."""
+        ps = self.ps
+        images = Images(self.symmetry, x, ps.h, SUPPORT * float(ps.h.max()))
+        images.set_state(x, v, ps, self._P, self._R)
+        return images
+
+    def _image_forces(self, img, use_R, nexp, inv_wdp):
+        """Add the forces (and conductivity, XSPH) of the mirror images on owned particles."""
+        ps = self.ps
+        no = ps.n_owned
+        off, ind = cross_pairs(ps.x[:no], ps.h[:no], img.x, img.h)
+        force_pass(self.kernel, ps.dim, no, off, ind,
+                   ps.x, ps.v, ps.m, ps.rho, ps.h, ps.c, self._P, self._R, ps.e, ps.p,
+                   img.x, img.v, img.m, img.rho, img.h, img.c, img.P, img.R, img.e, img.p,
+                   self.alpha, self.beta, use_R, nexp, inv_wdp, self.xsph, self.alpha_u,
+                   self.acc, self._de, self._xsph, True, False)
 
     def _source_arrays(self, sources, use_R, eps):
         dim = self.ps.dim
@@ -270,55 +326,153 @@ class SPHSolver:
         # sources <- owned (reaction)
         off, ind = cross_pairs(s.x[:, :dim], s.h, ps.x[:no], ps.h[:no])
         force = np.zeros((len(s), dim))
-        heat = np.zeros(len(s))
         force_pass(self.kernel, dim, len(s), off, ind,
                    s.x, s.v, s.m, s.rho, s.h, s.c, Ps, Rs, s.e, s.p,
                    ps.x, ps.v, ps.m, ps.rho, ps.h, ps.c, self._P, self._R, ps.e, ps.p,
                    self.alpha, self.beta, use_R, nexp, inv_wdp, 0.0, 0.0,
-                   force, heat, np.zeros((1, dim)), False, True)
+                   force, np.zeros(1), np.zeros((1, dim)), False, True)
         return force
 
-    def kick_drift(self, dt):
-        """v += dt a (free particles); x += dt v (+ XSPH correction); owned particles only."""
+    def kick_drift(self, dt, *, dt_kick=None):
+        """v += dt_kick a (free particles); x += dt v (+ XSPH correction); owned only.
+
+        Args:
+            dt: time step of the drift, s.
+            dt_kick: interval of the kick, s (default dt; a coupled central-difference
+                scheme with a varying step kicks over (dt_prev + dt)/2, dt/2 at start).
+                The pair work of :meth:`update_material` is integrated over it.
+        """
         ps = self.ps
         no = ps.n_owned
+        dt_kick = dt if dt_kick is None else float(dt_kick)
         free = (ps.flags[:no] & FLAG_FIXED) == 0
-        ps.v[:no][free] += dt * self.acc[free]
+        ps.v[:no][free] += dt_kick * self.acc[free]
         if self.xsph > 0.0:
             ps.x[:no] += dt * (ps.v[:no] + np.where(free[:, None], self._xsph, 0.0))
         else:
             ps.x[:no] += dt * ps.v[:no]
-        ps.e[:no] += dt * self._de
+        if self.alpha_u > 0.0:
+            ps.e[:no] += dt * self._de
+        self._dt_kick = dt_kick
         self.time += dt
 
-    def update_material(self, dt, *, sources=None):
-        """Density, energy, h and the constitutive update of the owned particles over dt.
+    def _restore_force_state(self):
+        """Old positions, velocities and P, R after the particles were replaced.
 
-        Uses the current velocities (v_{n+1/2}) at the current positions (x_{n+1}).
+        After an MPI re-plan (or any set_fields) the particles are matched by global id;
+        a particle absent at the force pass (none in serial) takes its current state.
         """
-        self._update_neighbours(True)
+        ps = self.ps
+        sorter = np.argsort(self._gid_old, kind="stable")
+        pos = np.searchsorted(self._gid_old, ps.gid, sorter=sorter)
+        pos = np.minimum(pos, sorter.shape[0] - 1)
+        src = sorter[pos]
+        found = self._gid_old[src] == ps.gid
+        x_old = ps.x.copy()
+        v_old = ps.v.copy()
+        x_old[found] = self._x_old[src[found]]
+        v_old[found] = self._v_old[src[found]]
+        missing = int((~found).sum())
+        if missing:
+            logger.debug("SPHSolver: %d particles had no force-pass state; using the "
+                         "current one for their pair work", missing)
+        self._x_old, self._v_old = x_old, v_old
+        self._stress_terms()  # rho, p, S are still those of the force pass
+        self._old_valid = True
+
+    def _material_pass(self, offsets, indices, inv_wdp):
+        ps = self.ps
+        use_R, _, nexp = self._art_stress_options()
+        material_pass(self.kernel, ps.dim, ps.n_owned, offsets, indices,
+                      self._x_old, ps.v, ps.h, self._v_old, ps.rho, ps.c, self._P, self._R,
+                      ps.p,
+                      self._x_old, ps.v, ps.m, ps.rho, ps.h, self._v_old, ps.c,
+                      True, self.has_strength, self.alpha, self.beta, use_R, nexp, inv_wdp,
+                      self._work, self._work_dev, self._L, self._drho, False)
+
+    def _source_material_pass(self, s, inv_wdp):
+        """Pair work and kinematic rates of the owned particles with the sources.
+
+        Evaluated at the current positions with the sources' state passed here for both
+        halves of their pair work (their state at the force pass is not known to the
+        solver), so the work of source pairs is second order, not exact.
+        """
         ps = self.ps
         dim = ps.dim
         no = ps.n_owned
+        use_R, _, nexp = self._art_stress_options()
+        off, ind = cross_pairs(ps.x[:no], ps.h[:no], s.x[:, :dim], s.h)
+        material_pass(self.kernel, dim, no, off, ind,
+                      ps.x, ps.v, ps.h, self._v_old, ps.rho, ps.c, self._P, self._R, ps.p,
+                      s.x, s.v, s.m, s.rho, s.h, s.v, s.c,
+                      True, self.has_strength, self.alpha, self.beta, use_R, nexp, inv_wdp,
+                      self._work, self._work_dev, self._L, self._drho, True)
+
+    def _image_material_pass(self, inv_wdp):
+        """Add the pair work and kinematic rates with the images of the force pass."""
+        ps = self.ps
+        no = ps.n_owned
+        img = self._images_old
+        off, ind = cross_pairs(self._x_old[:no], ps.h[:no], img.x, img.h)
+        use_R, _, nexp = self._art_stress_options()
+        material_pass(self.kernel, ps.dim, no, off, ind,
+                      self._x_old, ps.v, ps.h, self._v_old, ps.rho, ps.c, self._P, self._R,
+                      ps.p,
+                      img.x, img.velocities(ps.v), img.m, img.rho, img.h, img.v, img.c,
+                      True, self.has_strength, self.alpha, self.beta, use_R, nexp, inv_wdp,
+                      self._work, self._work_dev, self._L, self._drho, True)
+
+    def update_material(self, dt, *, sources=None):
+        """Pair work, density, energy, h and the constitutive update of the owned particles.
+
+        The specific energy gets ``dt_kick * work`` (see :func:`material_pass`): the exact
+        counterpart of the last force pass with the mid-step velocities, so that
+        ``kinetic_energy() + internal_energy()`` is conserved to round-off by the pair
+        forces. The material kernel's own deviatoric work is replaced by the SPH one.
+        L and drho/dt use the current velocities (v_{n+1/2}) at the positions of the force
+        pass (one kernel evaluation per pair serves the work and the rates).
+
+        Raises:
+            RuntimeError: when called without a preceding :meth:`compute_forces`.
+        """
+        if self._x_old is None:
+            raise RuntimeError("SPHSolver.update_material: call compute_forces() and "
+                               "kick_drift() first (one step: forces, kick-drift, update)")
+        ps = self.ps
         t0 = time.perf_counter()
+        inv_wdp = self._inv_wdp()
+        if not (self._old_valid and self._x_old.shape[0] == ps.n):
+            # particles were replaced since the force pass (MPI re-plan): new list, and
+            # the force-pass state matched by global id
+            self._update_neighbours(True)
+            self._restore_force_state()
+            if self.symmetry:
+                self._images_old = self._images(self._x_old, self._v_old)
         nb = self.neighbours
-        kinematic_pass(self.kernel, dim, no, nb.offsets, nb.indices, ps.x, ps.v, ps.h,
-                       ps.x, ps.v, ps.m, ps.rho, ps.h, self.has_strength, self._L,
-                       self._drho, False)
+        self._material_pass(nb.offsets, nb.indices, inv_wdp)
+        if self.symmetry:
+            self._image_material_pass(inv_wdp)
         if sources is not None and len(sources):
-            off, ind = cross_pairs(ps.x[:no], ps.h[:no], sources.x[:, :dim], sources.h)
-            kinematic_pass(self.kernel, dim, no, off, ind, ps.x, ps.v, ps.h,
-                           sources.x, sources.v, sources.m, sources.rho, sources.h,
-                           self.has_strength, self._L, self._drho, True)
+            self._source_material_pass(sources, inv_wdp)
+        self._old_valid = False
+        self._x_old = None
         self.timings["kinematics"] += time.perf_counter() - t0
+        self._update_neighbours(True)
         t0 = time.perf_counter()
+        dim = ps.dim
+        no = ps.n_owned
         rho = ps.rho[:no]
-        # volumetric work with the start-of-step pressure: de = p/rho^2 drho
-        ps.e[:no] += dt * ps.p[:no] / (rho * rho) * self._drho
+        e = ps.e[:no]
+        e_new = e + self._dt_kick * self._work
         if self.summation:
             rho_new = np.empty(no)
             summation_density(self.kernel, dim, no, nb.offsets, nb.indices, ps.x, ps.m, ps.h,
                               rho_new)
+            if self.symmetry:
+                img = self._images(ps.x, ps.v)
+                off, ind = cross_pairs(ps.x[:no], ps.h[:no], img.x, img.h)
+                density_sum(self.kernel, dim, no, off, ind, ps.x, ps.h, img.x, img.m, img.h,
+                            rho_new)
         else:
             rho_new = rho + dt * self._drho
         if self.evolve_h:
@@ -329,8 +483,15 @@ class SPHSolver:
             raise FloatingPointError(f"SPHSolver: {bad} particles reached density <= 0 at "
                                      f"t = {self.time:g} s; reduce the time step (cfl) or "
                                      f"raise the artificial viscosity")
+        if self.has_strength:
+            # the kernel adds its deviatoric work S_mid : D' dt / rho before the EOS; give
+            # it e without the SPH deviatoric work so that p is evaluated at about e_new
+            e[:] = e_new - self._dt_kick * self._work_dev
+        else:
+            e[:] = e_new
         update_points(self.table.params, self.table.kinds, ps.mat[:no], self._L, dt,
                       *ps.material_arrays(no))
+        e[:] = e_new
         self.n_steps += 1
         self.timings["material"] += time.perf_counter() - t0
 

@@ -1,0 +1,10 @@
+"""FE-SPH coupling: matching-degree virtual particles, baselines and FE-FE contact.
+
+See docs/coupling.md for the method, the choices made and the measured figures.
+"""
+
+from dolfinx_sph.coupling.matching import (MatchingDegreeCoupling, PlainHybridCoupling,
+                                           count_inside)
+from dolfinx_sph.coupling.surface import CouplingSurface
+
+__all__ = ["CouplingSurface", "MatchingDegreeCoupling", "PlainHybridCoupling", "count_inside"]

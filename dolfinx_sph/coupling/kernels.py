@@ -1,0 +1,235 @@
+"""numba kernels of the coupling, on plain arrays (no DOLFINx objects)."""
+
+import math
+
+import numpy as np
+from numba import njit
+
+# Edges of a facet whose longest one is the facet size L_n, as local vertex pairs:
+# 2-D facet (segment); 3-D triangle; 3-D quadrilateral face in DOLFINx's tensor order.
+FACET_EDGES = {2: np.array([[0, 1]]), 3: np.array([[0, 1], [1, 2], [2, 0]]),
+               4: np.array([[0, 1], [0, 2], [1, 3], [2, 3]])}
+
+# Split of each cell into simplices for the point-in-cell test (DOLFINx vertex order).
+CELL_SIMPLICES = {
+    "triangle": np.array([[0, 1, 2]]),
+    "quadrilateral": np.array([[0, 1, 3], [0, 3, 2]]),
+    "tetrahedron": np.array([[0, 1, 2, 3]]),
+    # Kuhn split of the cube along the diagonal 0-7: one tetrahedron per axis order.
+    "hexahedron": np.array([[0, 1, 3, 7], [0, 1, 5, 7], [0, 2, 3, 7], [0, 2, 6, 7],
+                            [0, 4, 5, 7], [0, 4, 6, 7]]),
+}
+
+
+@njit(cache=True)
+def facet_geometry(x, facet_nodes, edges, inner_nodes, centre, size, radius, normal):
+    """Centre, size (longest edge), radius (largest centre-vertex distance) and outward
+    unit normal of each facet; the normal points away from the centroid of inner_nodes
+    (the nodes of the cell behind the facet)."""
+    nf, nfv = facet_nodes.shape
+    dim = x.shape[1]
+    for f in range(nf):
+        for d in range(dim):
+            s = 0.0
+            for a in range(nfv):
+                s += x[facet_nodes[f, a], d]
+            centre[f, d] = s / nfv
+        longest = 0.0
+        for e in range(edges.shape[0]):
+            r2 = 0.0
+            for d in range(dim):
+                t = x[facet_nodes[f, edges[e, 1]], d] - x[facet_nodes[f, edges[e, 0]], d]
+                r2 += t * t
+            longest = max(longest, r2)
+        size[f] = math.sqrt(longest)
+        far = 0.0
+        for a in range(nfv):
+            r2 = 0.0
+            for d in range(dim):
+                t = x[facet_nodes[f, a], d] - centre[f, d]
+                r2 += t * t
+            far = max(far, r2)
+        radius[f] = math.sqrt(far)
+        p0 = facet_nodes[f, 0]
+        if dim == 2:
+            n0 = -(x[facet_nodes[f, 1], 1] - x[p0, 1])
+            n1 = x[facet_nodes[f, 1], 0] - x[p0, 0]
+            n2 = 0.0
+        else:
+            # diagonals of a quadrilateral face, two edges of a triangle
+            q = facet_nodes[f, nfv - 1]
+            a0 = x[q, 0] - x[p0, 0]
+            a1 = x[q, 1] - x[p0, 1]
+            a2 = x[q, 2] - x[p0, 2]
+            b = facet_nodes[f, 1]
+            c = facet_nodes[f, 2]
+            b0 = x[c, 0] - x[b, 0]
+            b1 = x[c, 1] - x[b, 1]
+            b2 = x[c, 2] - x[b, 2]
+            n0 = a1 * b2 - a2 * b1
+            n1 = a2 * b0 - a0 * b2
+            n2 = a0 * b1 - a1 * b0
+        length = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        side = 0.0
+        nin = inner_nodes.shape[1]
+        for d in range(dim):
+            s = 0.0
+            for a in range(nin):
+                s += x[inner_nodes[f, a], d]
+            nd = n0 if d == 0 else (n1 if d == 1 else n2)
+            side += (s / nin - centre[f, d]) * nd
+        sign = -1.0 if side > 0.0 else 1.0
+        normal[f, 0] = sign * n0 / length
+        normal[f, 1] = sign * n1 / length
+        if dim == 3:
+            normal[f, 2] = sign * n2 / length
+
+
+@njit(cache=True)
+def reached_cells(x, cells, candidates, centre, radius, depth, facet_eps, cell_eps):
+    """Largest eps over the active facets that reach each candidate cell (0: none).
+
+    A facet reaches a cell when a node of the cell lies within ``depth`` of the facet's
+    bounding sphere (centre, radius): every cell behind the facet down to the depth, and
+    the one touching it, are taken.
+    """
+    dim = x.shape[1]
+    nv = cells.shape[1]
+    for k in range(candidates.shape[0]):
+        c = candidates[k]
+        best = 0
+        for f in range(centre.shape[0]):
+            if facet_eps[f] <= best:
+                continue
+            reach = radius[f] + depth[f]
+            reach2 = reach * reach
+            for a in range(nv):
+                r2 = 0.0
+                for d in range(dim):
+                    t = x[cells[c, a], d] - centre[f, d]
+                    r2 += t * t
+                if r2 < reach2:
+                    best = facet_eps[f]
+                    break
+        cell_eps[k] = best
+
+
+@njit(cache=True)
+def virtual_kinematics(x, v, cells, selected, N, dN, simplex, out_x, out_v, weight, start):
+    """Positions and velocities of the sub-cell virtual particles of the selected cells
+    (x_vp = N x_nodes, v_vp = N v_nodes) and, if weight has room, each sub-cell's share of
+    its cell's volume (|det J| at the sub-cell centroid, normalised per cell)."""
+    ns, nv = N.shape
+    dim = x.shape[1]
+    with_weight = weight.shape[0] > 0
+    for k in range(selected.shape[0]):
+        c = selected[k]
+        total = 0.0
+        for s in range(ns):
+            i = start + k * ns + s
+            for d in range(dim):
+                px = 0.0
+                pv = 0.0
+                for a in range(nv):
+                    px += N[s, a] * x[cells[c, a], d]
+                    pv += N[s, a] * v[cells[c, a], d]
+                out_x[i, d] = px
+                out_v[i, d] = pv
+            if with_weight:
+                if simplex:
+                    weight[i] = 1.0
+                else:
+                    J = np.zeros((3, 3))
+                    for d in range(dim):
+                        for e in range(dim):
+                            s_de = 0.0
+                            for a in range(nv):
+                                s_de += x[cells[c, a], d] * dN[s, a, e]
+                            J[d, e] = s_de
+                    if dim == 2:
+                        det = J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]
+                    else:
+                        det = (J[0, 0] * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
+                               - J[0, 1] * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
+                               + J[0, 2] * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
+                    weight[i] = abs(det)
+                total += weight[i]
+        if with_weight:
+            for s in range(ns):
+                weight[start + k * ns + s] /= total
+
+
+@njit(cache=True)
+def spread_forces(cells, selected, N, force, start, f_nodes):
+    """f_nodes += N^T f_vp for the virtual particles of the selected cells (serial: a node
+    is shared by several cells)."""
+    ns, nv = N.shape
+    dim = f_nodes.shape[1]
+    for k in range(selected.shape[0]):
+        c = selected[k]
+        for s in range(ns):
+            i = start + k * ns + s
+            for a in range(nv):
+                w = N[s, a]
+                node = cells[c, a]
+                for d in range(dim):
+                    f_nodes[node, d] += w * force[i, d]
+
+
+@njit(cache=True)
+def _inside_simplex(p, x, nodes, tol):
+    """Barycentric test: p strictly inside the simplex with the given nodes."""
+    dim = p.shape[0]
+    A = np.empty((dim, dim))
+    b = np.empty(dim)
+    for d in range(dim):
+        b[d] = p[d] - x[nodes[0], d]
+        for e in range(dim):
+            A[d, e] = x[nodes[e + 1], d] - x[nodes[0], d]
+    det = np.linalg.det(A)
+    if det == 0.0:
+        return False
+    lam = np.linalg.solve(A, b)
+    rest = 1.0
+    for e in range(dim):
+        if lam[e] <= tol:
+            return False
+        rest -= lam[e]
+    return rest > tol
+
+
+@njit(cache=True)
+def points_inside_cells(points, x, cells, candidates, simplices, tol, inside):
+    """Flag the points that lie strictly inside one of the candidate cells."""
+    dim = x.shape[1]
+    nv = cells.shape[1]
+    lo = np.empty((candidates.shape[0], dim))
+    hi = np.empty((candidates.shape[0], dim))
+    for k in range(candidates.shape[0]):
+        for d in range(dim):
+            lo[k, d] = np.inf
+            hi[k, d] = -np.inf
+            for a in range(nv):
+                lo[k, d] = min(lo[k, d], x[cells[candidates[k], a], d])
+                hi[k, d] = max(hi[k, d], x[cells[candidates[k], a], d])
+    local = np.empty(dim + 1, dtype=np.int64)
+    for i in range(points.shape[0]):
+        found = False
+        for k in range(candidates.shape[0]):
+            out = False
+            for d in range(dim):
+                if points[i, d] <= lo[k, d] or points[i, d] >= hi[k, d]:
+                    out = True
+                    break
+            if out:
+                continue
+            c = candidates[k]
+            for t in range(simplices.shape[0]):
+                for a in range(dim + 1):
+                    local[a] = cells[c, simplices[t, a]]
+                if _inside_simplex(points[i], x, local, tol):
+                    found = True
+                    break
+            if found:
+                break
+        inside[i] = found

@@ -1,0 +1,91 @@
+"""The tagged coupling facets of a solid and what every coupling needs from the FE side."""
+
+import numpy as np
+from mpi4py import MPI
+
+import dolfinx.mesh
+
+from dolfinx_sph import _compat
+from dolfinx_sph.coupling import kernels
+from dolfinx_sph.coupling.subcells import is_simplex
+
+
+def _tag_list(tags):
+    return [tags] if np.isscalar(tags) else list(tags)
+
+
+class CouplingSurface:
+    """Boundary facets of a solid that carry the given tags, in the solid's node numbering.
+
+    Each rank keeps the facets it owns; :meth:`geometry` gathers those of all ranks, so
+    every rank sees the whole coupling surface (a surface, small next to the volume).
+
+    Args:
+        solid: The :class:`~dolfinx_sph.fe.ExplicitSolid`.
+        facet_tags: Facet meshtags of the solid's mesh.
+        tags: One tag or a sequence of tags of exterior facets.
+
+    Raises:
+        ValueError: a tag marks no facet, or some tagged facet is an interior facet.
+    """
+
+    def __init__(self, solid, facet_tags, tags):
+        mesh = solid.mesh
+        tdim = mesh.topology.dim
+        fdim = tdim - 1
+        # validates the meshtags' dimension and that every tag marks some facet
+        self.nodes = solid.facet_nodes(facet_tags, tags)
+        self.tags = _tag_list(tags)
+        self.comm = solid.comm
+        facets = facet_tags.indices[np.isin(facet_tags.values, self.tags)]
+        mesh.topology.create_connectivity(fdim, tdim)
+        mesh.topology.create_connectivity(fdim, 0)
+        mesh.topology.create_connectivity(tdim, 0)
+        exterior = dolfinx.mesh.exterior_facet_indices(mesh.topology)
+        interior = self.comm.allreduce(int(np.count_nonzero(~np.isin(facets, exterior))),
+                                       op=MPI.SUM)
+        if interior:
+            raise ValueError(f"{interior} facets with tags {self.tags} are interior facets: "
+                             "tag only facets on the boundary of the mesh")
+        facets = np.unique(facets[facets < mesh.topology.index_map(fdim).size_local])
+        f2c = mesh.topology.connectivity(fdim, tdim)
+        f2v = mesh.topology.connectivity(fdim, 0)
+        c2v = mesh.topology.connectivity(tdim, 0)
+        all_cells = _compat.cell_dofs(solid.V)
+        nv = all_cells.shape[1]
+        num_vertices = mesh.topology.index_map(0).size_local + mesh.topology.index_map(0).num_ghosts
+        vertex_node = np.empty(num_vertices, dtype=np.int64)
+        vertex_node[c2v.array.reshape(-1, nv)] = all_cells
+        nfv = {"triangle": 2, "quadrilateral": 2, "tetrahedron": 3,
+               "hexahedron": 4}[solid.cell_name]
+        self.facet_nodes = np.ascontiguousarray(
+            vertex_node[f2v.array.reshape(-1, nfv)[facets]].reshape(-1, nfv))
+        cell = np.array([f2c.links(f)[0] for f in facets], dtype=np.int64)
+        self.inner_nodes = np.ascontiguousarray(all_cells[cell].reshape(-1, nv), dtype=np.int64)
+        self.edges = kernels.FACET_EDGES[nfv]
+        self.dim = solid.gdim
+        self.num_local = len(facets)
+        self.num_global = self.comm.allreduce(self.num_local, op=MPI.SUM)
+        self.simplex = is_simplex(solid.cell_name)
+
+    def geometry(self, x):
+        """Current centre, size, radius and outward normal of every coupling facet.
+
+        Args:
+            x: (num_nodes, gdim) current nodal positions (owned then ghost).
+
+        Returns:
+            (centre (F, gdim), size (F,), radius (F,), normal (F, gdim)) over the facets of
+            all ranks, in rank order (every rank gets the same arrays).
+        """
+        n, dim = self.num_local, self.dim
+        centre, normal = np.empty((n, dim)), np.empty((n, dim))
+        size, radius = np.empty(n), np.empty(n)
+        kernels.facet_geometry(x, self.facet_nodes, self.edges, self.inner_nodes, centre,
+                               size, radius, normal)
+        if self.comm.size == 1:
+            return centre, size, radius, normal
+        packed = np.hstack([centre, size[:, None], radius[:, None], normal])
+        packed = np.vstack(self.comm.allgather(packed))
+        return (packed[:, :dim].copy(), packed[:, dim].copy(), packed[:, dim + 1].copy(),
+                packed[:, dim + 2:].copy())
