@@ -91,9 +91,12 @@ def main():
                    "--cells", *args.cells]
             if ranks > 1:
                 cmd = ["mpirun", "--allow-run-as-root", "--oversubscribe", "-n", str(ranks)] + cmd
-            run = subprocess.run(cmd, capture_output=True, text=True)
+            # A child mpirun must not inherit this (singleton) MPI process's launcher state.
+            env = {k: v for k, v in os.environ.items() if not k.startswith(("OMPI_", "PMIX_"))}
+            run = subprocess.run(cmd, capture_output=True, text=True, env=env)
             if run.returncode:
-                sys.exit(f"fe_step: the {ranks}-rank run failed:\n{run.stderr[-3000:]}")
+                sys.exit(f"fe_step: the {ranks}-rank run failed:\n"
+                         f"{(run.stdout + run.stderr)[-3000:]}")
             lines = run.stdout.strip().splitlines()
             print("\n".join(lines[:-1]))
             results += json.loads(lines[-1])["results"]
