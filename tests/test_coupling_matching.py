@@ -6,9 +6,9 @@ from mpi4py import MPI
 
 import dolfinx.mesh
 
-from dolfinx_sph import ExplicitSolid, Simulation, tag_boundary_facets
+from dolfinx_sph import Simulation
 from dolfinx_sph.coupling import MatchingDegreeCoupling, PlainHybridCoupling
-from dolfinx_sph.coupling.problems import transmission_bar
+from dolfinx_sph.coupling.problems import block_and_particles, transmission
 from dolfinx_sph.coupling.subcells import subcell_table
 from dolfinx_sph.materials import MaterialTable, elastic
 from dolfinx_sph.sph import SPHSolver, box
@@ -23,19 +23,10 @@ def scene(*, n=8, ratio=2.0, speed=100.0, fe_speed=0.0, cls=MatchingDegreeCoupli
           gap=0.5, **options):
     """Square FE block [0, SIZE]^2 (n x n quads, right face tag 2) and a particle block to
     its right moving at -speed; particle spacing = cell size / ratio."""
-    mat = elastic(RHO, E, NU)
-    mesh = dolfinx.mesh.create_rectangle(MPI.COMM_WORLD, [[0, 0], [SIZE, SIZE]], [n, n],
-                                         dolfinx.mesh.CellType.quadrilateral)
-    tags = tag_boundary_facets(mesh, {1: lambda x: np.isclose(x[0], 0.0),
-                                      2: lambda x: np.isclose(x[0], SIZE)})
-    solid = ExplicitSolid(mesh, mat)
-    solid.set_initial_velocity([fe_speed, 0.0])
-    dx = SIZE / n / ratio
-    ps = box([SIZE + gap * dx, 0.0], [SIZE + gap * dx + 0.6 * SIZE, SIZE], dx, RHO,
-             velocity=[-speed, 0.0])
-    sph = SPHSolver(ps, MaterialTable([mat]))
-    coupling = cls(solid, sph, tags, 2, **options)
-    return solid, sph, coupling, tags
+    solid, sph, tags = block_and_particles(size=SIZE, n=n, ratio=ratio, speed=speed,
+                                           material=elastic(RHO, E, NU), fe_speed=fe_speed,
+                                           gap=gap)
+    return solid, sph, cls(solid, sph, tags, 2, **options), tags
 
 
 @pytest.mark.parametrize("cell", ["triangle", "quadrilateral", "tetrahedron", "hexahedron"])
@@ -50,11 +41,14 @@ def test_subcells_partition_the_cell(cell, eps):
 
 
 @serial
+@pytest.mark.parametrize("transfer", ["surface", "volume"])
 @pytest.mark.parametrize("cls", [MatchingDegreeCoupling, PlainHybridCoupling])
-def test_power_and_momentum_of_a_free_collision(cls):
-    """FE block and particle block collide, free in space: at every step the interface power
-    on the virtual particles equals the power on the nodes, and momentum is conserved."""
-    solid, sph, coupling, _ = scene(fe_speed=20.0, speed=80.0, cls=cls, count_penetrations=True)
+def test_power_and_momentum_of_a_free_collision(cls, transfer):
+    """FE block and particle block collide, free in space: at every step the power of the
+    reactions at their transfer points (the virtual particles themselves with
+    transfer="volume") equals the power on the nodes, and momentum is conserved."""
+    solid, sph, coupling, _ = scene(fe_speed=20.0, speed=80.0, cls=cls, count_penetrations=True,
+                                    transfer=transfer)
     sim = Simulation(solid=solid, particles=sph, couplings=[coupling])
     p0 = sim.momentum()
     scale = (np.sum(solid.mass[:solid.num_owned_nodes]) * 20.0
@@ -64,8 +58,11 @@ def test_power_and_momentum_of_a_free_collision(cls):
     def check(s):
         d = coupling.diagnostics
         if d["virtual_particles"]:
-            worst["power"] = max(worst["power"], abs(d["power_virtual"] - d["power_nodes"])
+            worst["power"] = max(worst["power"], abs(d["power_transfer"] - d["power_nodes"])
                                  / d["power_abs"])
+            if transfer == "volume":
+                worst["power"] = max(worst["power"], abs(d["power_virtual"] - d["power_nodes"])
+                                     / d["power_abs"])
         worst["momentum"] = max(worst["momentum"], np.abs(s.momentum() - p0).max() / scale)
         worst["active"] = max(worst["active"], d["active_facets"])
         worst["inside"] = max(worst["inside"], d["penetrations"])
@@ -107,6 +104,8 @@ def test_bad_input_names_the_fix():
         MatchingDegreeCoupling(solid, sph, tags, 2, k=2.5)
     with pytest.raises(ValueError, match="mode"):
         MatchingDegreeCoupling(solid, sph, tags, 2, mode="glued")
+    with pytest.raises(ValueError, match="transfer"):
+        MatchingDegreeCoupling(solid, sph, tags, 2, transfer="nodes")
     mesh = solid.mesh
     fdim = mesh.topology.dim - 1
     interior = dolfinx.mesh.locate_entities(mesh, fdim, lambda x: np.isclose(x[0], 0.5 * SIZE))
@@ -130,12 +129,41 @@ def test_fe_only_and_particles_only_scenes_run():
 
 
 @serial
-@pytest.mark.xfail(strict=True, reason="measured reflection 8-15 % at L/dx = 1, 2 (see "
-                   "docs/coupling.md): the interface force is spread over a kernel depth of "
-                   "the FE side while the FE boundary defect sits on the surface nodes")
 @pytest.mark.parametrize("ratio", [1.0, 2.0])
 def test_transmission_reflects_less_than_two_percent(ratio):
-    reference = transmission_bar(ratio, side="fe", coupling="fe")
-    result = transmission_bar(ratio, side="fe", reference=reference)
+    """Pulse from the FE side through an FE|SPH interface in one material (16-spacing
+    ramps, a 24-spacing wide bar, the all-FE reference at the coupled step): measured
+    R = 0.011 / 0.010, T = 1.015 / 1.016 at L/dx = 1 / 2 (docs/coupling.md)."""
+    result = transmission(ratio, side="fe", ramp=16.0, width=24)
     assert result["reflected"] <= 0.02
     assert result["transmitted"] == pytest.approx(1.0, abs=0.02)
+
+
+@pytest.mark.parametrize("nfv", [2, 3, 4])
+def test_transfer_points_are_projections_on_the_facet(nfv):
+    """facet_transfer: the facet-node weights of a point above a (distorted) facet
+    interpolate its projection on the facet, sum to one, and pick the nearest facet."""
+    from dolfinx_sph.coupling import kernels
+    dim = 2 if nfv == 2 else 3
+    base = {2: [[0, 0], [1, 0]], 3: [[0, 0, 0], [1, 0, 0], [0, 1, 0]],
+            4: [[0, 0, 0], [1, 0, 0], [0, 1, 0], [1.2, 1.1, 0]]}[nfv]
+    x = np.array(base + [[p[0] + 5.0] + p[1:] for p in base], dtype=float)
+    facets = np.array([np.arange(nfv), np.arange(nfv) + nfv])
+    centre = np.array([x[f].mean(axis=0) for f in facets])
+    rng = np.random.default_rng(1)
+    on = {2: lambda: [rng.uniform(0.1, 0.9), 0.0],
+          3: lambda: [rng.uniform(0.05, 0.45), rng.uniform(0.05, 0.45), 0.0],
+          4: lambda: [rng.uniform(0.2, 0.8), rng.uniform(0.2, 0.8), 0.0]}[nfv]
+    proj = np.array([on() for _ in range(20)])
+    if nfv == 4:
+        # points of the bilinear face at parameters (u, w)
+        u, w = proj[:, 0:1], proj[:, 1:2]
+        proj = ((1 - u) * (1 - w) * x[0] + u * (1 - w) * x[1] + (1 - u) * w * x[2]
+                + u * w * x[3])
+    points = proj.copy()
+    points[:, dim - 1] -= rng.uniform(0.1, 0.5, len(points))  # below the facet
+    weight, node = np.empty((len(points), nfv)), np.empty((len(points), nfv), dtype=np.int64)
+    kernels.facet_transfer(points, x, facets, centre, np.array([0, 1]), weight, node)
+    assert (node < nfv).all()
+    assert np.allclose(weight.sum(axis=1), 1.0, atol=1e-14)
+    assert np.allclose(np.einsum("ia,iad->id", weight, x[node]), proj, atol=1e-10)

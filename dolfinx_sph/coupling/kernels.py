@@ -5,6 +5,8 @@ import math
 import numpy as np
 from numba import njit
 
+from dolfinx_sph.fe.kernels import determinant
+
 # Edges of a facet whose longest one is the facet size L_n, as local vertex pairs:
 # 2-D facet (segment); 3-D triangle; 3-D quadrilateral face in DOLFINx's tensor order.
 FACET_EDGES = {2: np.array([[0, 1]]), 3: np.array([[0, 1], [1, 2], [2, 0]]),
@@ -146,13 +148,7 @@ def virtual_kinematics(x, v, cells, selected, N, dN, simplex, out_x, out_v, weig
                             for a in range(nv):
                                 s_de += x[cells[c, a], d] * dN[s, a, e]
                             J[d, e] = s_de
-                    if dim == 2:
-                        det = J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]
-                    else:
-                        det = (J[0, 0] * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
-                               - J[0, 1] * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
-                               + J[0, 2] * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
-                    weight[i] = abs(det)
+                    weight[i] = abs(determinant(J, dim))
                 total += weight[i]
         if with_weight:
             for s in range(ns):
@@ -233,3 +229,109 @@ def points_inside_cells(points, x, cells, candidates, simplices, tol, inside):
             if found:
                 break
         inside[i] = found
+
+
+@njit(cache=True)
+def facet_transfer(xv, x, facet_nodes, centre, active, weight, node):
+    """Transfer point of each virtual particle on the coupling surface: its projection on
+    the nearest active facet (by centre distance), as facet-node weights (the facet's own
+    P1/Q1 shape functions at the projection, clipped to the facet) and node ids.
+
+    Args:
+        xv: (n, dim) virtual-particle positions.
+        x: (num_nodes, dim) nodal positions.
+        facet_nodes: (F, nfv) nodes of every coupling facet (2: segment, 3: triangle,
+            4: quadrilateral in DOLFINx tensor order).
+        centre: (F, dim) facet centres.
+        active: indices of the active facets.
+        weight, node: (n, nfv) outputs.
+    """
+    n, dim = xv.shape
+    nfv = facet_nodes.shape[1]
+    for i in range(n):
+        best, best_r2 = active[0], np.inf
+        for k in range(active.shape[0]):
+            f = active[k]
+            r2 = 0.0
+            for d in range(dim):
+                t = xv[i, d] - centre[f, d]
+                r2 += t * t
+            if r2 < best_r2:
+                best, best_r2 = f, r2
+        f = best
+        for a in range(nfv):
+            node[i, a] = facet_nodes[f, a]
+        p0 = facet_nodes[f, 0]
+        if nfv == 2:
+            ee, pe = 0.0, 0.0
+            for d in range(dim):
+                e = x[facet_nodes[f, 1], d] - x[p0, d]
+                ee += e * e
+                pe += (xv[i, d] - x[p0, d]) * e
+            t = min(1.0, max(0.0, pe / ee))
+            weight[i, 0] = 1.0 - t
+            weight[i, 1] = t
+        elif nfv == 3:
+            # barycentric coordinates of the projection (least squares in the plane)
+            a00, a01, a11, b0, b1 = 0.0, 0.0, 0.0, 0.0, 0.0
+            for d in range(dim):
+                e1 = x[facet_nodes[f, 1], d] - x[p0, d]
+                e2 = x[facet_nodes[f, 2], d] - x[p0, d]
+                r = xv[i, d] - x[p0, d]
+                a00 += e1 * e1
+                a01 += e1 * e2
+                a11 += e2 * e2
+                b0 += e1 * r
+                b1 += e2 * r
+            det = a00 * a11 - a01 * a01
+            l1 = max(0.0, (a11 * b0 - a01 * b1) / det)
+            l2 = max(0.0, (a00 * b1 - a01 * b0) / det)
+            s = l1 + l2
+            if s > 1.0:
+                l1 /= s
+                l2 /= s
+            weight[i, 0] = 1.0 - l1 - l2
+            weight[i, 1] = l1
+            weight[i, 2] = l2
+        else:
+            # bilinear face X = sum N_a x_a, N = ((1-u)(1-w), u(1-w), (1-u)w, uw): Gauss-Newton
+            u, w = 0.5, 0.5
+            for _ in range(8):
+                g00, g01, g11, r0, r1 = 0.0, 0.0, 0.0, 0.0, 0.0
+                for d in range(dim):
+                    xa = x[facet_nodes[f, 0], d]
+                    xb = x[facet_nodes[f, 1], d]
+                    xc = x[facet_nodes[f, 2], d]
+                    xd = x[facet_nodes[f, 3], d]
+                    X = ((1 - u) * (1 - w) * xa + u * (1 - w) * xb + (1 - u) * w * xc
+                         + u * w * xd)
+                    du = (1 - w) * (xb - xa) + w * (xd - xc)
+                    dw = (1 - u) * (xc - xa) + u * (xd - xb)
+                    res = xv[i, d] - X
+                    g00 += du * du
+                    g01 += du * dw
+                    g11 += dw * dw
+                    r0 += du * res
+                    r1 += dw * res
+                det = g00 * g11 - g01 * g01
+                u = min(1.0, max(0.0, u + (g11 * r0 - g01 * r1) / det))
+                w = min(1.0, max(0.0, w + (g00 * r1 - g01 * r0) / det))
+            weight[i, 0] = (1 - u) * (1 - w)
+            weight[i, 1] = u * (1 - w)
+            weight[i, 2] = (1 - u) * w
+            weight[i, 3] = u * w
+
+
+@njit(cache=True)
+def nearest_centre(points, centre, out):
+    """Index (into centre) of the nearest centre of each point."""
+    for i in range(points.shape[0]):
+        best, best_r2 = 0, np.inf
+        for f in range(centre.shape[0]):
+            r2 = 0.0
+            for d in range(points.shape[1]):
+                t = points[i, d] - centre[f, d]
+                r2 += t * t
+            if r2 < best_r2:
+                best, best_r2 = f, r2
+        out[i] = best

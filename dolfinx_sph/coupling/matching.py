@@ -24,6 +24,14 @@ logger = logging.getLogger(__name__)
 KAPPA = SUPPORT
 #: Interface modes.
 MODES = ("tied", "contact")
+#: Where the reactions on the virtual particles reach the mesh.
+TRANSFERS = ("surface", "volume")
+
+
+def _check_transfer(transfer):
+    if transfer not in TRANSFERS:
+        raise ValueError(f"transfer = {transfer!r} is not one of {TRANSFERS}: pass "
+                         "transfer='surface' (default) or transfer='volume'")
 
 
 def _check_options(k, beta, mode, friction):
@@ -55,6 +63,12 @@ class MatchingDegreeCoupling:
             particles pull towards them are dropped for the step, so the sides separate).
         friction: Must be 0 (not implemented).
         count_penetrations: Count real particles inside FE cells every step (diagnostic).
+        transfer: "surface" (default): each virtual particle's reaction reaches the mesh at
+            its projection on the nearest active coupling facet (facet shape functions),
+            so a uniform stress is an equilibrium of the coupled FE nodes; "volume": at the
+            virtual particle itself (N^T f, exactly the power of the virtual particles,
+            but the force is spread over a kernel depth of the FE: reflections of 5-15 %,
+            docs/coupling.md).
 
     Raises:
         ValueError: on bad options or tags, or when particles start inside FE cells.
@@ -62,10 +76,16 @@ class MatchingDegreeCoupling:
 
     #: eps forced on every active facet (None: the matching degree).
     fixed_eps = None
+    #: Where the reactions reach the mesh: "surface" (transfer points on the facets) or
+    #: "volume" (N^T at the virtual particles).
+    transfer = "surface"
 
     def __init__(self, solid, particles, facet_tags, tags, *, k=1.5, beta=1.0, mode="tied",
-                 friction=0.0, count_penetrations=False):
+                 friction=0.0, count_penetrations=False, transfer=None):
         _check_options(k, beta, mode, friction)
+        if transfer is not None:
+            _check_transfer(transfer)
+            self.transfer = transfer
         self.solid = solid
         self.particles = particles
         self._solver = getattr(particles, "solver", particles)
@@ -177,8 +197,13 @@ class MatchingDegreeCoupling:
         self._vp_cell = cell
         self._vp_v = v
         st = solid.state
-        volume = solid.volume[cell] * weight
-        h = self._solver.ps.eta * volume ** (1.0 / self.dim)
+        # the smoothing length of the real particles near the nearest active facet: a
+        # real particle whose neighbours on the two sides of the interface have different
+        # h loses the zeroth-order consistency of its kernel sum (a net force in a uniform
+        # stress; measured R = 0.076 at L/dx = 0.5 with h = eta x sub-cell size)
+        nearest = np.empty(n, dtype=np.int64)
+        kernels.nearest_centre(x, np.ascontiguousarray(centre[active]), nearest)
+        h = h_mean[active][nearest]
         self._sources = Sources(x, v, solid.cell_mass[cell] * weight, st.rho[cell], h,
                                 st.c[cell], st.p[cell] + solid.q[cell], st.S[cell])
         return self._sources
@@ -243,14 +268,22 @@ class MatchingDegreeCoupling:
         f_nodes[:] = 0.0
         n = len(self._vp_cell)
         if n:
-            for selected, N, _, start in self._groups:
-                kernels.spread_forces(solid.cells, selected, N, force, start, f_nodes)
-            solid.external_force()[:] += f_nodes
             power = np.einsum("id,id->i", force, self._vp_v)
+            if self.transfer == "surface":
+                weight, node = self._transfer_points()
+                np.add.at(f_nodes, node.ravel(),
+                          (weight[:, :, None] * force[:, None, :]).reshape(-1, self.dim))
+                v_transfer = np.einsum("ia,iad->id", weight, solid.v[node])
+                power_transfer = np.einsum("id,id->i", force, v_transfer)
+            else:
+                for selected, N, _, start in self._groups:
+                    kernels.spread_forces(solid.cells, selected, N, force, start, f_nodes)
+                power_transfer = power
+            solid.external_force()[:] += f_nodes
             local = np.array([power.sum(), np.abs(power).sum(), np.sum(f_nodes * solid.v),
-                              *force.sum(axis=0), n])
+                              power_transfer.sum(), *force.sum(axis=0), n])
         else:
-            local = np.zeros(3 + self.dim + 1)
+            local = np.zeros(4 + self.dim + 1)
         if self.comm.size > 1:
             self.comm.Allreduce(MPI.IN_PLACE, local, op=MPI.SUM)
         eps = self._facet_eps[self._active]
@@ -258,13 +291,26 @@ class MatchingDegreeCoupling:
             "active_facets": len(self._active),
             "eps_histogram": np.bincount(eps, minlength=2)[1:] if len(eps) else np.zeros(1, int),
             "virtual_particles": int(local[-1]),
-            "force": local[3:3 + self.dim].copy(),
+            "force": local[4:4 + self.dim].copy(),
             "power_virtual": float(local[0]),
             "power_abs": float(local[1]),
             "power_nodes": float(local[2]),
+            "power_transfer": float(local[3]),
         }
         if self.count_penetrations:
             self.diagnostics["penetrations"] = self.penetrations()
+
+    def _transfer_points(self):
+        """Facet-node weights and nodes of each virtual particle's transfer point (its
+        projection on the nearest active coupling facet)."""
+        surface = self.surface
+        centre, _, _, _ = surface.geometry(self.solid.x)
+        nfv = surface.facet_nodes.shape[1]
+        n = len(self._vp_cell)
+        weight, node = np.empty((n, nfv)), np.empty((n, nfv), dtype=np.int64)
+        kernels.facet_transfer(self._sources.x, self.solid.x, surface.facet_nodes, centre,
+                               np.ascontiguousarray(self._active, dtype=np.int64), weight, node)
+        return weight, node
 
     # -- checks ---------------------------------------------------------------------------
     def penetrations(self):

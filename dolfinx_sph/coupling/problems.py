@@ -18,7 +18,7 @@ from dolfinx_sph.coupling.matching import MatchingDegreeCoupling, PlainHybridCou
 from dolfinx_sph.fe import ExplicitSolid, tag_boundary_facets
 from dolfinx_sph.materials import MaterialTable, elastic
 from dolfinx_sph.simulation import Simulation
-from dolfinx_sph.sph import FLAG_FIXED, SPHSolver, box, merge
+from dolfinx_sph.sph import FLAG_FIXED, SPHSolver, box
 
 #: Bar material: aluminium's density and modulus (verification.md section 1), nu = 0.
 RHO, E = 2700.0, 70.0e9
@@ -27,6 +27,26 @@ C0 = float(np.sqrt(E / RHO))
 RAMP, HOLD = 8.0, 6.0
 #: Particle rows of the driving wall (more than one kernel support, 2 h = 2.6 dx).
 WALL_ROWS = 3
+
+
+def block_and_particles(*, size, n, ratio, speed, material, fe_speed=0.0, gap=0.5):
+    """Square FE block [0, size]^2 (n x n quads; left face tag 1, right face tag 2) and a
+    particle block to its right, spacing cell size / ratio, starting ``gap`` spacings from
+    the right face and moving at -speed along x.
+
+    Returns:
+        (solid, SPHSolver, facet tags).
+    """
+    mesh = dolfinx.mesh.create_rectangle(MPI.COMM_WORLD, [[0, 0], [size, size]], [n, n],
+                                         dolfinx.mesh.CellType.quadrilateral)
+    tags = tag_boundary_facets(mesh, {1: lambda x: np.isclose(x[0], 0.0),
+                                      2: lambda x: np.isclose(x[0], size)})
+    solid = ExplicitSolid(mesh, material)
+    solid.set_initial_velocity([fe_speed, 0.0])
+    dx = size / n / ratio
+    ps = box([size + gap * dx, 0.0], [size + gap * dx + 0.6 * size, size], dx, material.rho0,
+             velocity=[-speed, 0.0])
+    return solid, SPHSolver(ps, MaterialTable([material])), tags
 
 
 def _pulse(t, ramp, hold):
@@ -38,7 +58,8 @@ def _pulse(t, ramp, hold):
 
 
 def transmission_bar(ratio, *, side="fe", coupling="matching", dx=1.0e-3, speed=1.0,
-                     k=1.5, beta=1.0, eta=1.3, reference=None, comm=MPI.COMM_WORLD):
+                     k=1.5, beta=1.0, eta=1.3, reference=None, dt=None, width=8,
+                     ramp=RAMP, transfer=None, comm=MPI.COMM_WORLD):
     """Run the bar and measure the interface reflection and transmission.
 
     Args:
@@ -52,7 +73,13 @@ def transmission_bar(ratio, *, side="fe", coupling="matching", dx=1.0e-3, speed=
         eta: h / dx of the particles.
         reference: The result of the same call with coupling = the launch side's method
             ("fe" or "sph"); its incident-probe history is subtracted before the
-            reflected wave is measured.
+            reflected wave is measured. Run it with the coupled bar's step (``dt``), or the
+            difference of the FE's dispersion at two Courant numbers (~1 %) is counted as
+            reflection: :func:`transmission` does both runs.
+        dt: largest time step (None: the stable step).
+        width: bar width in particle spacings (at least one cell).
+        ramp: length of each sin^2 ramp of the pulse, in spacings of the coarser side.
+        transfer: the coupling's transfer option (None: its default).
 
     Returns:
         dict: reflected (max |sigma| in the reflection window / incident plateau),
@@ -61,12 +88,12 @@ def transmission_bar(ratio, *, side="fe", coupling="matching", dx=1.0e-3, speed=
     """
     cell = ratio * dx
     coarse = max(cell, dx)
-    ramp_len, hold_len = RAMP * coarse, HOLD * coarse
+    ramp_len, hold_len = ramp * coarse, HOLD * coarse
     width_pulse = 2 * ramp_len + hold_len
     a = 0.6 * width_pulse + 2 * coarse          # probe distance from the interface
     n_cells = int(np.ceil((a + width_pulse + 2 * coarse) / cell))
     n_part = int(np.ceil((a + width_pulse + 2 * coarse) / dx))
-    width = max(8 * dx, cell)
+    width = max(width * dx, cell)
     nw = max(1, int(round(width / cell)))
     width = nw * cell
     if side == "fe":
@@ -110,8 +137,12 @@ def transmission_bar(ratio, *, side="fe", coupling="matching", dx=1.0e-3, speed=
     couplings = []
     if use_fe and use_sph:
         kind = {"matching": MatchingDegreeCoupling, "hybrid": PlainHybridCoupling}[coupling]
-        couplings.append(kind(solid, sph, tags, 2 if side == "fe" else 1, k=k, beta=beta))
+        couplings.append(kind(solid, sph, tags, 2 if side == "fe" else 1, k=k, beta=beta,
+                               transfer=transfer))
     sim = Simulation(solid=solid, particles=sph, couplings=couplings)
+    if dt is not None:
+        stable = sim.stable_time_step
+        sim.stable_time_step = lambda: min(float(dt), stable())  # noqa: E731
     if coupling != "fe" and (side == "sph" or coupling == "sph"):
         wall = np.flatnonzero(sph.ps.flags[:sph.ps.n_owned] & FLAG_FIXED)
     wall_x0 = WALL_ROWS * dx if len(wall) else 0.0
@@ -149,27 +180,51 @@ def transmission_bar(ratio, *, side="fe", coupling="matching", dx=1.0e-3, speed=
     steps = sim.run(t_end, callback=record)
     wall_time = time.perf_counter() - start
     t = np.array(history["t"])
-    inc = np.array(history["incident"])
+    inc0 = np.array(history["incident"])
     tr = np.array(history["transmitted"])
     # windows: flat top at the incident probe, everything after the incident has passed
     t_inc = (x_inc - launch) / C0 if side == "fe" else (x_inc - launch) / C0
     hold = (t > t_inc + ramp_len / C0 + 0.2 * hold_len / C0) & \
         (t < t_inc + (ramp_len + 0.8 * hold_len) / C0)
-    plateau = float(np.mean(inc[hold]))
+    plateau = float(np.mean(inc0[hold]))
     after = t > t_inc + duration + 1.5 * coarse / C0
-    if reference is not None:
-        # the incident method's own dispersion is not coupling error: subtract the same bar
-        # made of that method only
-        t_ref, inc_ref, _ = reference["history"]
-        inc = inc - np.interp(t, t_ref, inc_ref)
-    reflected = float(np.max(np.abs(inc[after]))) / abs(plateau) if after.any() else np.nan
     shift = (x_tr - x_inc) / C0
     t_hold_tr = (t > t_inc + shift + ramp_len / C0 + 0.2 * hold_len / C0) & \
         (t < t_inc + shift + (ramp_len + 0.8 * hold_len) / C0)
     transmitted = float(np.mean(tr[t_hold_tr])) / plateau
+
+    def measure(reference):
+        """Reflection with the reference's incident-probe history subtracted."""
+        inc = inc0
+        if reference is not None:
+            # the incident method's own dispersion is not coupling error: subtract the
+            # same bar made of that method only
+            t_ref, inc_ref, _ = reference["history"]
+            inc = inc0 - np.interp(t, t_ref, inc_ref)
+        return (float(np.max(np.abs(inc[after]))) / abs(plateau) if after.any() else np.nan,
+                inc)
+
+    reflected, inc = measure(reference)
     return {"ratio": ratio, "side": side, "coupling": coupling, "reflected": reflected,
             "transmitted": transmitted, "incident": plateau, "expected": -RHO * C0 * speed,
-            "wall_time": wall_time, "steps": steps, "history": (t, inc, tr),
+            "wall_time": wall_time, "steps": steps, "history": (t, inc0, tr),
+            "dt": sim.dt0, "measure": measure,
             "coupling_time": sim.timings["coupling"],
             "particles": 0 if sph is None else sph.ps.n_owned,
             "cells": 0 if solid is None else solid.num_cells}
+
+
+def transmission(ratio, *, side="fe", **options):
+    """The coupled bar, then the launch side's method alone at the coupled bar's step, and
+    the reflection measured against it (:func:`transmission_bar` options).
+
+    Returns:
+        The coupled run's dict, with "reflected" measured against the reference.
+    """
+    result = transmission_bar(ratio, side=side, **options)
+    options = {key: value for key, value in options.items()
+               if key not in ("coupling", "transfer", "k", "beta")}
+    reference = transmission_bar(ratio, side=side, coupling=side, dt=result["dt"], **options)
+    result["reflected"], _ = result["measure"](reference)
+    result["reference_dt"] = reference["dt"]
+    return result

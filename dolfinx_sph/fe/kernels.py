@@ -68,6 +68,16 @@ def hourglass_base_vectors(cell_name):
 
 
 @numba.njit(cache=True)
+def determinant(J, dim):
+    """Determinant of the leading dim x dim block of J (dim 2 or 3)."""
+    if dim == 2:
+        return J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]
+    return (J[0, 0] * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
+            - J[0, 1] * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
+            + J[0, 2] * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
+
+
+@numba.njit(cache=True)
 def corner_jacobian_signs_agree(x, cells):
     """For quads/hexes: True per cell where det J has one sign at every vertex.
 
@@ -86,12 +96,7 @@ def corner_jacobian_signs_agree(x, cells):
                 s = 1.0 if (a >> k) & 1 == 0 else -1.0
                 for i in range(tdim):
                     J[i, k] = s * (x[cells[c, nb], i] - x[cells[c, a], i])
-            if tdim == 2:
-                det = J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]
-            else:
-                det = (J[0, 0] * (J[1, 1] * J[2, 2] - J[1, 2] * J[2, 1])
-                       - J[0, 1] * (J[1, 0] * J[2, 2] - J[1, 2] * J[2, 0])
-                       + J[0, 2] * (J[1, 0] * J[2, 1] - J[1, 1] * J[2, 0]))
+            det = determinant(J, tdim)
             if det == 0.0 or (sign != 0.0 and det * sign < 0.0):
                 ok[c] = False
             sign = det

@@ -1,0 +1,160 @@
+"""Master-slave contact: SPH particles on an FE block, two FE bars, bad input."""
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+
+import dolfinx.mesh
+
+from dolfinx_sph import ExplicitSolid, Simulation, tag_boundary_facets
+from dolfinx_sph._compat import create_mesh
+from dolfinx_sph.coupling import FacetContact, MasterSlaveCoupling, kernels
+from dolfinx_sph.coupling.problems import block_and_particles
+from dolfinx_sph.materials import elastic
+
+serial = pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="the contact is serial so far")
+
+RHO, E, NU = 2700.0, 70e9, 0.33  # aluminium, verification.md section 2
+SIZE = 0.01  # FE block edge, m
+
+
+def particle_scene(*, n=4, ratio=6.0, speed=100.0):
+    """FE block [0, SIZE]^2 (n x n quads, right face tag 2) and a particle block (spacing
+    cell size / ratio) from half a spacing to its right, moving at -speed."""
+    return block_and_particles(size=SIZE, n=n, ratio=ratio, speed=speed,
+                               material=elastic(RHO, E, NU))
+
+
+@serial
+@pytest.mark.parametrize("speed", [100.0, 1000.0])
+def test_particles_pushed_back_with_exact_momentum(speed, record_property):
+    """Particles at dx = L/6 driven onto an FE block: after every correction no particle is
+    behind the facets or inside a cell, and the total momentum is conserved to 1e-12."""
+    solid, sph, tags = particle_scene(speed=speed)
+    coupling = MasterSlaveCoupling(solid, sph, tags, 2)
+    sim = Simulation(solid=solid, particles=sph, couplings=[coupling])
+    p0 = sim.momentum()
+    scale = np.sum(sph.ps.m * np.linalg.norm(sph.ps.v, axis=1))
+    simplices = kernels.CELL_SIMPLICES[solid.cell_name]
+    worst = {"momentum": 0.0, "before": 0, "remaining": 0, "inside": 0}
+
+    def check(s):
+        d = coupling.diagnostics
+        worst["momentum"] = max(worst["momentum"], np.abs(s.momentum() - p0).max() / scale)
+        worst["before"] = max(worst["before"], d["penetrations"])
+        worst["remaining"] = max(worst["remaining"], d["remaining"], coupling.penetrations())
+        ps = sph.ps
+        inside = np.zeros(ps.n_owned, dtype=np.bool_)
+        # strictly inside by more than round-off (a particle put back on a facet is on it)
+        kernels.points_inside_cells(np.ascontiguousarray(ps.x[:ps.n_owned]), solid.x,
+                                    solid.cells, np.arange(solid.num_cells), simplices, 1e-9,
+                                    inside)
+        worst["inside"] = max(worst["inside"], int(inside.sum()))
+
+    # 2 us of contact after the gap closed (the first particle row is one spacing away)
+    sim.run(SIZE / 24 / speed + 2e-6, callback=check)
+    record_property("max_penetrations_before_correction", worst["before"])
+    record_property("momentum_error", worst["momentum"])
+    assert worst["before"] > 0  # the particles did reach the block
+    assert worst["remaining"] == 0
+    assert worst["inside"] == 0
+    assert worst["momentum"] <= 1e-12
+    # the block was pushed to the left
+    n = solid.num_owned_nodes
+    assert (solid.mass[:n] * solid.v[:n, 0]).sum() < 0.0
+
+
+def two_bars(length, cells, width_cells):
+    """Two identical bars [0, L] and [L, 2L] of one quad mesh, touching with separate nodes;
+    tags 1 / 2 on the touching faces of bar 1 / 2, 3 on the lateral faces."""
+    h = length / cells
+    width = width_cells * h
+    nodes, quads = [], []
+    for bar in range(2):
+        base = len(nodes)
+        xs = bar * length + h * np.arange(cells + 1)
+        for j in range(width_cells + 1):
+            nodes.extend([x, j * h] for x in xs)
+        row = cells + 1
+        for j in range(width_cells):
+            for i in range(cells):
+                v = base + j * row + i
+                quads.append([v, v + 1, v + row, v + row + 1])
+    if MPI.COMM_WORLD.rank:
+        nodes, quads = np.zeros((0, 2)), np.zeros((0, 4))
+    mesh = create_mesh(MPI.COMM_WORLD, quads, nodes, "quadrilateral")
+    tdim = mesh.topology.dim
+    mesh.topology.create_connectivity(tdim - 1, tdim)
+    # which bar a facet at x = L belongs to: the side its cell lies on
+    tags = tag_boundary_facets(mesh, {1: lambda x: np.isclose(x[0], length), 3: lambda x: np.isclose(x[1], 0.0)
+                                      | np.isclose(x[1], width)})
+    f2c = mesh.topology.connectivity(tdim - 1, tdim)
+    centres = dolfinx.mesh.compute_midpoints(mesh, tdim, np.arange(
+        mesh.topology.index_map(tdim).size_local, dtype=np.int32))
+    values = tags.values.copy()
+    for k, f in enumerate(tags.indices):
+        if values[k] == 1 and centres[f2c.links(f)[0], 0] > length:
+            values[k] = 2
+    tags = dolfinx.mesh.meshtags(mesh, tdim - 1, tags.indices, values)
+    return mesh, tags
+
+
+@serial
+def test_two_bars_exchange_velocities(record_property):
+    """Identical elastic bars (plane strain, lateral rollers) at relative speed v:
+    stress rho c_p v / 2 at mid-length, contact time 2 L / c_p, velocities exchanged
+    (verification.md section 1)."""
+    length, cells, v = 0.05, 100, 10.0
+    mesh, tags = two_bars(length, cells, 2)
+    mat = elastic(RHO, E, NU)
+    solid = ExplicitSolid(mesh, mat)
+    solid.fix(tags, 3, components=(1,))
+    xc = solid.x[solid.cells].mean(axis=1)
+    bar1 = np.zeros(solid.num_nodes, dtype=bool)
+    bar1[solid.cells[xc[:, 0] < length]] = True
+    solid.v[:, 0] = np.where(bar1, 0.5 * v, -0.5 * v)
+    contact = FacetContact(solid, tags, 1, 2)
+    sim = Simulation(solid=solid, couplings=[contact])
+    p0 = sim.momentum()
+    scale = np.sum(solid.mass) * 0.5 * v
+    K, G = E / (3 * (1 - 2 * NU)), E / (2 * (1 + NU))
+    c_p = np.sqrt((K + 4 * G / 3) / RHO)
+    mid = np.abs(xc[:, 0] - 0.5 * length) < 0.5 * length / cells + 1e-12
+    history = {"t": [], "stress": [], "touch": []}
+
+    def record(s):
+        history["t"].append(s.t)
+        history["stress"].append(float(solid.cauchy_stress()[mid, 0, 0].mean()))
+        history["touch"].append(contact.diagnostics["penetrations"] > 0)
+
+    sim.run(2.6 * length / c_p, callback=record)
+    t = np.array(history["t"])
+    stress = np.array(history["stress"])
+    touch = np.flatnonzero(history["touch"])
+    contact_time = t[touch[-1]] - t[0] + (t[1] - t[0])
+    # plateau at mid-length: from the front's arrival (L/2c) to the release's (3L/2c)
+    window = (t > 0.7 * length / c_p) & (t < 1.3 * length / c_p)
+    plateau = -stress[window].mean()
+    expected = RHO * c_p * v / 2
+    m = solid.mass
+    v1 = (m[bar1] * solid.v[bar1, 0]).sum() / m[bar1].sum()
+    v2 = (m[~bar1] * solid.v[~bar1, 0]).sum() / m[~bar1].sum()
+    record_property("stress_ratio", plateau / expected)
+    record_property("contact_time_ratio", contact_time / (2 * length / c_p))
+    record_property("final_velocities", (v1, v2))
+    # axial momentum (the rollers take lateral reactions)
+    record_property("axial_momentum_error", abs(sim.momentum()[0] - p0[0]) / scale)
+    assert abs(sim.momentum()[0] - p0[0]) <= 1e-12 * scale
+    assert plateau == pytest.approx(expected, rel=0.05)
+    assert contact_time == pytest.approx(2 * length / c_p, rel=0.05)
+    assert v1 == pytest.approx(-0.5 * v, rel=0.05)
+    assert v2 == pytest.approx(0.5 * v, rel=0.05)
+
+
+@serial
+def test_absent_tag_names_the_fix():
+    solid, sph, tags = particle_scene()
+    with pytest.raises(ValueError, match="facet tag 7 marks no facet.*pass a tag"):
+        MasterSlaveCoupling(solid, sph, tags, 7)
+    with pytest.raises(ValueError, match="facet tag 9 marks no facet.*pass a tag"):
+        FacetContact(solid, tags, 9, 2)
