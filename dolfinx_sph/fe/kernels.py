@@ -15,8 +15,9 @@ import types
 import numba
 import numpy as np
 
-from dolfinx_sph.materials import eos_pressure_sound_speed, update_point
-from dolfinx_sph.materials.layout import FAILURE_NONE, KIND_FAILURE, P_G
+from dolfinx_sph.materials import (eos_pressure_sound_speed, longitudinal_wave_speed,
+                                   update_point)
+from dolfinx_sph.materials.layout import FAILURE_NONE, KIND_FAILURE
 
 
 def reference_gradients(cell_name):
@@ -103,13 +104,22 @@ def corner_jacobian_signs_agree(x, cells):
     return ok
 
 
+@numba.njit(cache=True)
+def stable_step(length, c_long, trace, bulk_quad, bulk_lin):
+    """Stable step of a cell with bulk viscosity: l / (Q + sqrt(Q^2 + c^2)),
+    Q = C_l c + C_q l max(-tr D, 0) (the damped element-eigenvalue bound)."""
+    damp = bulk_lin * c_long + bulk_quad * length * max(-trace, 0.0)
+    return length / (damp + np.sqrt(damp * damp + c_long * c_long))
+
+
 @functools.lru_cache(maxsize=None)
 def cell_kernels(cell_name):
     """The njit cell kernels of one cell type, compiled on first use.
 
     Returns:
-        A namespace with ``signed_volumes``, ``critical_lengths``, ``internal_force`` and
-        ``cell_pass`` (see their docstrings).
+        A namespace with ``signed_volumes``, ``stable_time_step``,
+        ``hourglass_coefficients``, ``internal_force`` and ``cell_pass`` (see their
+        docstrings).
     """
     DN = reference_gradients(cell_name)
     WEIGHT = reference_volume(cell_name)
@@ -226,27 +236,51 @@ def cell_kernels(cell_name):
         return out
 
     @numba.njit
-    def critical_lengths(x, cells):
-        """Element-eigenvalue length per cell: dt_crit = length / c for lumped P1/Q1.
+    def critical_length(b):
+        """Element-eigenvalue length of a cell from its gradients: dt_crit = length / c.
 
         For a one-point cell with lumped nodal masses rho V / n the largest eigenvalue is
         bounded by c^2 n sum_a |grad N_a|^2, so 2 / sqrt(n sum_a |grad N_a|^2) gives a stable
         step for every shape (exact for a 1-D element, a / sqrt(2) for a square, a / sqrt(3)
         for a cube).
         """
+        s = 0.0
+        for a in range(NV):
+            for i in range(GDIM):
+                s += b[a, i] * b[a, i]
+        return 2.0 / np.sqrt(NV * s)
+
+    @numba.njit
+    def hourglass_coefficient(hourglass, rho, c_long, vol):
+        """Viscous hourglass coefficient of one cell, kg/s (Q_hg rho c V^((d-1)/d) / 2^(d-1))."""
+        return hourglass * HOURGLASS_SCALE * rho * c_long * vol ** EXPONENT
+
+    @numba.njit
+    def hourglass_coefficients(hourglass, params, kinds, mat, rho, c, volume):
+        """:func:`hourglass_coefficient` of every cell."""
+        out = np.empty(mat.shape[0])
+        for cell in range(mat.shape[0]):
+            c_long = longitudinal_wave_speed(params, kinds, mat[cell], rho[cell], c[cell])
+            out[cell] = hourglass_coefficient(hourglass, rho[cell], c_long, volume[cell])
+        return out
+
+    @numba.njit
+    def stable_time_step(x, cells, params, kinds, mat, rho, c, L, eroded, bulk_quad,
+                         bulk_lin):
+        """Smallest stable step of the cells that are not eroded, s (before any CFL)."""
         J = np.empty((GDIM, GDIM))
         Jinv = np.empty((GDIM, GDIM))
         b = np.empty((NV, GDIM))
-        out = np.empty(cells.shape[0])
-        for c in range(cells.shape[0]):
-            jacobian(x, cells[c], J, Jinv)
+        dt = np.inf
+        for cell in range(cells.shape[0]):
+            if eroded[cell]:
+                continue
+            jacobian(x, cells[cell], J, Jinv)
             gradients(Jinv, b)
-            s = 0.0
-            for a in range(NV):
-                for i in range(GDIM):
-                    s += b[a, i] * b[a, i]
-            out[c] = 2.0 / np.sqrt(NV * s)
-        return out
+            c_long = longitudinal_wave_speed(params, kinds, mat[cell], rho[cell], c[cell])
+            trace = L[cell, 0, 0] + L[cell, 1, 1] + L[cell, 2, 2]
+            dt = min(dt, stable_step(critical_length(b), c_long, trace, bulk_quad, bulk_lin))
+        return dt
 
     @numba.njit
     def internal_force(x, v, cells, S, pressure, hourglass_coefficient, f, f_hg):
@@ -359,29 +393,21 @@ def cell_kernels(cell_name):
                 num_eroded += 1
                 continue
             gradients(Jinv, b)
-            c_long = np.sqrt(c[cell] ** 2 + 4.0 * params[m, P_G] / (3.0 * rho[cell]))
-            grad2 = 0.0
-            for a in range(NV):
-                for i in range(GDIM):
-                    grad2 += b[a, i] * b[a, i]
-            crit = 2.0 / np.sqrt(NV * grad2)
-            damp = bulk_lin * c_long + bulk_quad * crit * max(-trace, 0.0)
-            dt_cell = crit / (damp + np.sqrt(damp * damp + c_long * c_long))
-            if dt_cell < dt_stable:
-                dt_stable = dt_cell
+            c_long = longitudinal_wave_speed(params, kinds, m, rho[cell], c[cell])
+            dt_stable = min(dt_stable, stable_step(critical_length(b), c_long, trace,
+                                                   bulk_quad, bulk_lin))
             if compute_force:
                 add_stress_divergence(nodes, b, vol, S, cell, p[cell] + qc, f)
                 if with_hourglass:
-                    coefficient = (hourglass * HOURGLASS_SCALE * rho[cell] * c_long
-                                   * vol ** EXPONENT)
-                    add_hourglass(x, v, nodes, b, coefficient, f, f_hg, gamma, hx,
-                                  local_force)
+                    add_hourglass(x, v, nodes, b,
+                                  hourglass_coefficient(hourglass, rho[cell], c_long, vol),
+                                  f, f_hg, gamma, hx, local_force)
         return inverted, first_inverted, internal_before, eroded_energy, num_eroded, dt_stable
 
     return types.SimpleNamespace(signed_volumes=signed_volumes,
-                                 critical_lengths=critical_lengths,
-                                 internal_force=internal_force, cell_pass=cell_pass,
-                                 hourglass_scale=HOURGLASS_SCALE, exponent=EXPONENT)
+                                 stable_time_step=stable_time_step,
+                                 hourglass_coefficients=hourglass_coefficients,
+                                 internal_force=internal_force, cell_pass=cell_pass)
 
 
 @numba.njit(cache=True)

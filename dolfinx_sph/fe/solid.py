@@ -16,8 +16,7 @@ import dolfinx.fem
 
 from dolfinx_sph import _compat
 from dolfinx_sph.fe import kernels
-from dolfinx_sph.materials import (Material, MaterialState, MaterialTable,
-                                   longitudinal_wave_speed)
+from dolfinx_sph.materials import Material, MaterialState, MaterialTable
 from dolfinx_sph.materials.layout import EOS_LINEAR, KIND_EOS
 
 logger = logging.getLogger(__name__)
@@ -327,14 +326,11 @@ class ExplicitSolid:
     def stable_time_step(self):
         """Largest stable step (before the CFL factor) over all ranks, s."""
         if self._dt_stable is None:
-            c = longitudinal_wave_speed(self.table.params, self.table.kinds, self.state.mat,
-                                        self.state.rho, self.state.c)
-            length = self.kernels.critical_lengths(self.x, self.cells)
+            st = self.state
             quad, lin = self.bulk_viscosity
-            trace = np.minimum(np.trace(self.L, axis1=1, axis2=2), 0.0)
-            damp = lin * c + quad * length * np.abs(trace)
-            dt = (length / (damp + np.sqrt(damp**2 + c**2)))[~self.eroded]
-            self._dt_stable = float(dt.min()) if dt.size else np.inf
+            self._dt_stable = self.kernels.stable_time_step(
+                self.x, self.cells, self.table.params, self.table.kinds, st.mat, st.rho, st.c,
+                self.L, self.eroded, quad, lin)
         return self.comm.allreduce(self._dt_stable, op=MPI.MIN)
 
     def sync_geometry(self):
@@ -378,10 +374,10 @@ class ExplicitSolid:
     def _hourglass_coefficients(self):
         if not self.hourglass:
             return np.zeros(0)
-        c = longitudinal_wave_speed(self.table.params, self.table.kinds, self.state.mat,
-                                    self.state.rho, self.state.c)
-        k = self.kernels
-        return self.hourglass * k.hourglass_scale * self.state.rho * c * self.volume**k.exponent
+        st = self.state
+        return self.kernels.hourglass_coefficients(self.hourglass, self.table.params,
+                                                   self.table.kinds, st.mat, st.rho, st.c,
+                                                   self.volume)
 
     def cauchy_stress(self):
         """Cauchy stress per cell, bulk viscosity included; zero in eroded cells."""
