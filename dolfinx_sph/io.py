@@ -101,6 +101,102 @@ class XDMFOutput:
         self._file.close()
 
 
+#: Particle fields the VTU writer knows (besides the positions).
+PARTICLE_FIELDS = ("velocity", "density", "pressure", "von_mises", "plastic_strain",
+                   "damage", "burn", "body")
+
+
+class ParticleOutput:
+    """ParaView series of particles: one VTU file per instant and a PVD collection.
+
+    Every rank writes its owned particles into its own VTU file (``name_r<rank>_<k>.vtu``);
+    the PVD file (rank 0) lists them as parts of each instant, so ParaView shows the whole
+    cloud. meshio writes the files.
+
+    Args:
+        particles: :class:`~dolfinx_sph.sph.SPHSolver` or
+            :class:`~dolfinx_sph.parallel.DistributedSPH` (or a ParticleSet).
+        path: PVD file name (".pvd"); its folder is created.
+        fields: Names from :data:`PARTICLE_FIELDS`.
+        comm: Communicator of the particles.
+    """
+
+    def __init__(self, particles, path, *, fields=("velocity", "pressure", "plastic_strain",
+                                                   "damage"), comm=MPI.COMM_WORLD):
+        unknown = [f for f in fields if f not in PARTICLE_FIELDS]
+        if unknown:
+            raise ValueError(f"unknown particle fields {unknown}: choose from {PARTICLE_FIELDS}")
+        if not path.endswith(".pvd"):
+            raise ValueError(f"particle output path {path!r} must end with .pvd")
+        import meshio  # only a scene that writes particles needs it
+        self._meshio = meshio
+        self.particles = particles
+        self.fields = tuple(fields)
+        self.comm = comm
+        self.path = path
+        self.folder = os.path.dirname(os.path.abspath(path))
+        self.stem = os.path.splitext(os.path.basename(path))[0]
+        if comm.rank == 0:
+            os.makedirs(self.folder, exist_ok=True)
+        comm.barrier()
+        self._entries = []
+
+    def _set(self):
+        owner = getattr(self.particles, "solver", self.particles)
+        return getattr(owner, "ps", owner)
+
+    def _values(self, ps, name):
+        n = ps.n_owned
+        if name == "velocity":
+            return _pad3(ps.v[:n])
+        if name == "density":
+            return ps.rho[:n]
+        if name == "pressure":
+            return ps.p[:n]
+        if name == "von_mises":
+            return np.sqrt(1.5 * np.einsum("pij,pij->p", ps.S[:n], ps.S[:n]))
+        if name == "plastic_strain":
+            return ps.eps_p[:n]
+        if name == "burn":
+            return ps.burn[:n]
+        if name == "body":
+            return ps.body[:n].astype(np.float64)
+        return ps.damage[:n]
+
+    def write(self, t):
+        """Write the owned particles of every rank at time t."""
+        ps = self._set()
+        k = len(self._entries)
+        name = f"{self.stem}_r{self.comm.rank}_{k:05d}.vtu"
+        n = ps.n_owned
+        points = _pad3(ps.x[:n])
+        cells = [("vertex", np.arange(n, dtype=np.int64)[:, None])]
+        data = {f: self._values(ps, f) for f in self.fields}
+        self._meshio.write(os.path.join(self.folder, name),
+                           self._meshio.Mesh(points, cells, point_data=data))
+        self._entries.append(float(t))
+        if self.comm.rank == 0:
+            self._write_collection()
+
+    def _write_collection(self):
+        lines = ['<?xml version="1.0"?>',
+                 '<VTKFile type="Collection" version="0.1">', "  <Collection>"]
+        for k, t in enumerate(self._entries):
+            for rank in range(self.comm.size):
+                lines.append(f'    <DataSet timestep="{t:.10e}" part="{rank}" '
+                             f'file="{self.stem}_r{rank}_{k:05d}.vtu"/>')
+        lines += ["  </Collection>", "</VTKFile>", ""]
+        with open(self.path, "w") as out:
+            out.write("\n".join(lines))
+
+
+def _pad3(a):
+    """Vectors with 3 components (ParaView's convention for 2-D data)."""
+    if a.shape[1] == 3:
+        return np.ascontiguousarray(a)
+    return np.hstack([a, np.zeros((len(a), 3 - a.shape[1]))])
+
+
 class CSVHistory:
     """Time history written by rank 0, one row per call, flushed so a crash keeps the rows.
 

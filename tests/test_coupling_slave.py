@@ -10,7 +10,8 @@ from dolfinx_sph import ExplicitSolid, Simulation, tag_boundary_facets
 from dolfinx_sph._compat import create_mesh
 from dolfinx_sph.coupling import FacetContact, MasterSlaveCoupling, kernels
 from dolfinx_sph.coupling.problems import block_and_particles
-from dolfinx_sph.materials import elastic
+from dolfinx_sph.materials import MaterialTable, elastic
+from dolfinx_sph.sph import SPHSolver, box
 
 serial = pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="the contact is serial so far")
 
@@ -25,13 +26,9 @@ def particle_scene(*, n=4, ratio=6.0, speed=100.0):
                                material=elastic(RHO, E, NU))
 
 
-@serial
-@pytest.mark.parametrize("speed", [100.0, 1000.0])
-def test_particles_pushed_back_with_exact_momentum(speed, record_property):
-    """Particles at dx = L/6 driven onto an FE block: after every correction no particle is
-    behind the facets or inside a cell, and the total momentum is conserved to 1e-12."""
-    solid, sph, tags = particle_scene(speed=speed)
-    coupling = MasterSlaveCoupling(solid, sph, tags, 2)
+def _push_back_figures(solid, sph, tags, tag, t_end):
+    """Run master-slave contact to t_end; the worst figures over the steps."""
+    coupling = MasterSlaveCoupling(solid, sph, tags, tag)
     sim = Simulation(solid=solid, particles=sph, couplings=[coupling])
     p0 = sim.momentum()
     scale = np.sum(sph.ps.m * np.linalg.norm(sph.ps.v, axis=1))
@@ -51,10 +48,11 @@ def test_particles_pushed_back_with_exact_momentum(speed, record_property):
                                     inside)
         worst["inside"] = max(worst["inside"], int(inside.sum()))
 
-    # 2 us of contact after the gap closed (the first particle row is one spacing away)
-    sim.run(SIZE / 24 / speed + 2e-6, callback=check)
-    record_property("max_penetrations_before_correction", worst["before"])
-    record_property("momentum_error", worst["momentum"])
+    sim.run(t_end, callback=check)
+    return worst
+
+
+def _assert_pushed_back(solid, worst):
     assert worst["before"] > 0  # the particles did reach the block
     assert worst["remaining"] == 0
     assert worst["inside"] == 0
@@ -62,6 +60,40 @@ def test_particles_pushed_back_with_exact_momentum(speed, record_property):
     # the block was pushed to the left
     n = solid.num_owned_nodes
     assert (solid.mass[:n] * solid.v[:n, 0]).sum() < 0.0
+
+
+@serial
+@pytest.mark.parametrize("speed", [100.0, 1000.0])
+def test_particles_pushed_back_with_exact_momentum(speed, record_property):
+    """Particles at dx = L/6 driven onto an FE block: after every correction no particle is
+    behind the facets or inside a cell, and the total momentum is conserved to 1e-12."""
+    solid, sph, tags = particle_scene(speed=speed)
+    # 2 us of contact after the gap closed (the first particle row is one spacing away)
+    worst = _push_back_figures(solid, sph, tags, 2, SIZE / 24 / speed + 2e-6)
+    record_property("max_penetrations_before_correction", worst["before"])
+    record_property("momentum_error", worst["momentum"])
+    _assert_pushed_back(solid, worst)
+
+
+@serial
+@pytest.mark.parametrize("cell", ["hexahedron", "tetrahedron"])
+def test_particles_pushed_back_from_3d_facets(cell, record_property):
+    """The same in 3-D: quadrilateral facets (split in two triangles) and triangles."""
+    n, ratio, speed = 3, 4.0, 300.0
+    mesh = dolfinx.mesh.create_box(MPI.COMM_WORLD, [[0, 0, 0], [SIZE] * 3], [n] * 3,
+                                   getattr(dolfinx.mesh.CellType, cell))
+    tags = tag_boundary_facets(mesh, {2: lambda x: np.isclose(x[0], SIZE)})
+    material = elastic(RHO, E, NU)
+    solid = ExplicitSolid(mesh, material)
+    dx = SIZE / n / ratio
+    ps = box([SIZE + 0.5 * dx, 0.0, 0.0], [SIZE + 0.5 * dx + 3 * dx, SIZE, SIZE], dx,
+             material.rho0, velocity=[-speed, 0.0, 0.0])
+    sph = SPHSolver(ps, MaterialTable([material]))
+    # lattice points are cell centres: the first row starts one spacing from the face
+    worst = _push_back_figures(solid, sph, tags, 2, 1.5 * dx / speed + 1e-6)
+    record_property("max_penetrations_before_correction", worst["before"])
+    record_property("momentum_error", worst["momentum"])
+    _assert_pushed_back(solid, worst)
 
 
 def two_bars(length, cells, width_cells):

@@ -82,3 +82,42 @@ def test_no_output_requested_writes_nothing(tmp_path_factory, monkeypatch):
     Simulation(solid=make_solid(), cfl=0.5).run(2e-7)
     MPI.COMM_WORLD.barrier()
     assert os.listdir(folder) == []
+
+
+def test_particle_series_reads_back_with_every_rank_and_field(tmp_path_factory):
+    """Each rank writes its owned particles; the PVD lists every rank's file per instant,
+    and the files read back hold the positions and fields that were written."""
+    import meshio
+
+    from dolfinx_sph.io import ParticleOutput
+    from dolfinx_sph.sph import box
+
+    comm = MPI.COMM_WORLD
+    folder = shared_tmp(tmp_path_factory)
+    ps = box([0.0, 0.0], [1e-3, 1e-3], 1e-4, 2700.0, velocity=[3.0, -1.0])
+    mine = ps.select(np.flatnonzero(np.arange(ps.n_owned) % comm.size == comm.rank))
+    mine.p[:] = 1e6 * mine.x[:, 0]
+    out = ParticleOutput(mine, os.path.join(folder, "p.pvd"), fields=("velocity", "pressure"),
+                         comm=comm)
+    out.write(0.0)
+    mine.x[:, 1] += 1e-4
+    out.write(1e-6)
+    comm.barrier()
+    if comm.rank == 0:
+        entries = ET.parse(os.path.join(folder, "p.pvd")).getroot().findall(".//DataSet")
+        assert len(entries) == 2 * comm.size
+        assert {float(e.get("timestep")) for e in entries} == {0.0, 1e-6}
+        total = 0
+        for e in entries[-comm.size:]:
+            data = meshio.read(os.path.join(folder, e.get("file")))
+            total += len(data.points)
+            assert np.allclose(data.point_data["velocity"][:, :2], [3.0, -1.0])
+            assert np.allclose(data.point_data["pressure"], 1e6 * data.points[:, 0])
+            assert data.points[:, 1].min() > 1e-4  # the second instant, moved
+        assert total == ps.n_owned
+    try:
+        ParticleOutput(mine, os.path.join(folder, "p.vtu"))
+    except ValueError as err:
+        assert ".pvd" in str(err)
+    else:
+        raise AssertionError("a non-.pvd path was accepted")

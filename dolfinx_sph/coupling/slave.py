@@ -19,78 +19,183 @@ logger = logging.getLogger(__name__)
 
 #: Gap below which a slave counts as penetrated, in facet lengths (round-off margin).
 GAP_TOL = 1e-12
+#: Slack of the "projection falls on the facet" test, in facet coordinates: a slave on the
+#: edge between two facets, or behind a slightly convex edge (where the normal projections
+#: on both sides miss their facets), must be caught by one of them.
+EDGE_TOL = 1e-2
 #: Largest number of correction sweeps per step (a sweep moves facet nodes, which can push
 #: a neighbouring slave behind a facet; the sweeps stop when none is left).
 MAX_SWEEPS = 20
 
 
 @njit(cache=True)
-def push_back(xs, vs, ms, slaves, own, xm, vm, mm, facet_nodes, outward, depth, dt, apply):
-    """One sweep over the slaves against 2-D master facets (segments).
+def _behind(p, xm, nodes, outward, weights):
+    """Gap of point p along the outward normal of the simplex facet ``nodes`` (a segment
+    in 2-D, a triangle in 3-D) and the facet shape functions at its projection (written
+    to ``weights``); +inf when the projection falls outside the facet."""
+    dim = xm.shape[1]
+    a = nodes[0]
+    if dim == 2:
+        b = nodes[1]
+        tx = xm[b, 0] - xm[a, 0]
+        ty = xm[b, 1] - xm[a, 1]
+        length2 = tx * tx + ty * ty
+        rx = p[0] - xm[a, 0]
+        ry = p[1] - xm[a, 1]
+        s = (rx * tx + ry * ty) / length2
+        if s < -EDGE_TOL or s > 1.0 + EDGE_TOL:
+            return np.inf
+        s = min(max(s, 0.0), 1.0)
+        length = math.sqrt(length2)
+        nx = -ty / length
+        ny = tx / length
+        if nx * outward[0] + ny * outward[1] < 0.0:
+            nx, ny = -nx, -ny
+        weights[0] = 1.0 - s
+        weights[1] = s
+        return rx * nx + ry * ny
+    b = nodes[1]
+    c = nodes[2]
+    e1x, e1y, e1z = xm[b, 0] - xm[a, 0], xm[b, 1] - xm[a, 1], xm[b, 2] - xm[a, 2]
+    e2x, e2y, e2z = xm[c, 0] - xm[a, 0], xm[c, 1] - xm[a, 1], xm[c, 2] - xm[a, 2]
+    rx, ry, rz = p[0] - xm[a, 0], p[1] - xm[a, 1], p[2] - xm[a, 2]
+    # barycentric coordinates of the projection from the 2 x 2 Gram system
+    g11 = e1x * e1x + e1y * e1y + e1z * e1z
+    g12 = e1x * e2x + e1y * e2y + e1z * e2z
+    g22 = e2x * e2x + e2y * e2y + e2z * e2z
+    r1 = rx * e1x + ry * e1y + rz * e1z
+    r2 = rx * e2x + ry * e2y + rz * e2z
+    det = g11 * g22 - g12 * g12
+    s = (g22 * r1 - g12 * r2) / det
+    t = (g11 * r2 - g12 * r1) / det
+    if s < -EDGE_TOL or t < -EDGE_TOL or s + t > 1.0 + EDGE_TOL:
+        return np.inf
+    s = max(s, 0.0)
+    t = max(t, 0.0)
+    if s + t > 1.0:
+        s, t = s / (s + t), t / (s + t)
+    nx = e1y * e2z - e1z * e2y
+    ny = e1z * e2x - e1x * e2z
+    nz = e1x * e2y - e1y * e2x
+    norm = math.sqrt(nx * nx + ny * ny + nz * nz)
+    if nx * outward[0] + ny * outward[1] + nz * outward[2] < 0.0:
+        norm = -norm
+    weights[0] = 1.0 - s - t
+    weights[1] = s
+    weights[2] = t
+    return (rx * nx + ry * ny + rz * nz) / norm
 
-    Slave k is point ``slaves[k]`` of (xs, vs, ms); a facet holding node ``own[k]`` of the
-    master arrays is skipped (-1: none). The slave is behind facet f when its projection
-    falls on the segment and its gap g along the outward normal lies in (-depth[f],
-    -GAP_TOL L_f); the facet with the largest such gap is taken. With ``apply``, the
+
+@njit(cache=True)
+def push_back(xs, vs, ms, slaves, own, xm, vm, mm, simplices, simplex_facet, outward, depth,
+              dt, apply):
+    """One sweep over the slaves against the master facets, split into simplices.
+
+    Slave k is point ``slaves[k]`` of (xs, vs, ms); a simplex holding node ``own[k]`` of the
+    master arrays is skipped (-1: none). Simplex j (nodes ``simplices[j]``: segments in
+    2-D, triangles in 3-D) belongs to facet ``simplex_facet[j]``. The slave is behind it
+    when its projection falls on the simplex and its gap g along the outward normal lies
+    in (-depth[f], -GAP_TOL depth[f]); the largest such gap is taken. With ``apply``, the
     normal impulse J = -g / (dt (1/m_s + sum_a N_a^2 / M_a)) closes the gap: the slave gets
-    dv = J n / m_s, facet node a gets -N_a J n / M_a, and both move by dt dv. The slave and
-    master arrays may be the same (FE-FE contact on one mesh).
+    dv = J n / m_s, node a of the simplex gets -N_a J n / M_a, and both move by dt dv. The
+    slave and master arrays may be the same (FE-FE contact on one mesh).
 
     Returns:
         (number of penetrated slaves, sum of J over them).
     """
+    dim = xm.shape[1]
+    nsv = simplices.shape[1]
     count = 0
     total = 0.0
+    weights = np.empty(nsv)
+    best_w = np.empty(nsv)
+    normal = np.empty(dim)
+    # bounding box of each simplex grown by its facet's depth: the cheap first test
+    lo = np.empty((simplices.shape[0], dim))
+    hi = np.empty((simplices.shape[0], dim))
+    for j in range(simplices.shape[0]):
+        grow = depth[simplex_facet[j]]
+        for d in range(dim):
+            lo[j, d] = np.inf
+            hi[j, d] = -np.inf
+            for q in range(nsv):
+                lo[j, d] = min(lo[j, d], xm[simplices[j, q], d])
+                hi[j, d] = max(hi[j, d], xm[simplices[j, q], d])
+            lo[j, d] -= grow
+            hi[j, d] += grow
     for k in range(slaves.shape[0]):
         i = slaves[k]
         best = -1
         best_gap = -np.inf
-        best_s = 0.0
-        bnx = 0.0
-        bny = 0.0
-        for f in range(facet_nodes.shape[0]):
-            a = facet_nodes[f, 0]
-            b = facet_nodes[f, 1]
-            if own[k] == a or own[k] == b:
+        for j in range(simplices.shape[0]):
+            near = True
+            for d in range(dim):
+                if xs[i, d] < lo[j, d] or xs[i, d] > hi[j, d]:
+                    near = False
+            if not near:
                 continue
-            tx = xm[b, 0] - xm[a, 0]
-            ty = xm[b, 1] - xm[a, 1]
-            length = math.sqrt(tx * tx + ty * ty)
-            rx = xs[i, 0] - xm[a, 0]
-            ry = xs[i, 1] - xm[a, 1]
-            s = (rx * tx + ry * ty) / (length * length)
-            if s < 0.0 or s > 1.0:
+            skip = False
+            for q in range(nsv):
+                if simplices[j, q] == own[k]:
+                    skip = True
+            if skip:
                 continue
-            nx = -ty / length
-            ny = tx / length
-            if nx * outward[f, 0] + ny * outward[f, 1] < 0.0:
-                nx, ny = -nx, -ny
-            gap = rx * nx + ry * ny
-            if -depth[f] < gap < -GAP_TOL * length and gap > best_gap:
-                best, best_gap, best_s, bnx, bny = f, gap, s, nx, ny
+            f = simplex_facet[j]
+            gap = _behind(xs[i], xm, simplices[j], outward[f], weights)
+            if -depth[f] < gap < -GAP_TOL * depth[f] and gap > best_gap:
+                best, best_gap = j, gap
+                best_w[:] = weights
         if best < 0:
             continue
         count += 1
         if not apply:
             continue
-        a = facet_nodes[best, 0]
-        b = facet_nodes[best, 1]
-        na = 1.0 - best_s
-        nb = best_s
-        impulse = -best_gap / (dt * (1.0 / ms[i] + na * na / mm[a] + nb * nb / mm[b]))
+        nodes = simplices[best]
+        # the normal of the chosen simplex (recomputed: it is not kept per candidate)
+        _facet_normal(xm, nodes, outward[simplex_facet[best]], normal)
+        inv_mass = 1.0 / ms[i]
+        for q in range(nsv):
+            inv_mass += best_w[q] * best_w[q] / mm[nodes[q]]
+        impulse = -best_gap / (dt * inv_mass)
         total += impulse
-        for d in range(2):
-            n_d = bnx if d == 0 else bny
-            dv = impulse * n_d / ms[i]
+        for d in range(dim):
+            dv = impulse * normal[d] / ms[i]
             vs[i, d] += dv
             xs[i, d] += dt * dv
-            dv = impulse * n_d * na / mm[a]
-            vm[a, d] -= dv
-            xm[a, d] -= dt * dv
-            dv = impulse * n_d * nb / mm[b]
-            vm[b, d] -= dv
-            xm[b, d] -= dt * dv
+            for q in range(nsv):
+                a = nodes[q]
+                dv = impulse * normal[d] * best_w[q] / mm[a]
+                vm[a, d] -= dv
+                xm[a, d] -= dt * dv
     return count, total
+
+
+@njit(cache=True)
+def _facet_normal(xm, nodes, outward, normal):
+    """Unit normal of a simplex facet, on the side of ``outward``."""
+    a = nodes[0]
+    if xm.shape[1] == 2:
+        b = nodes[1]
+        normal[0] = -(xm[b, 1] - xm[a, 1])
+        normal[1] = xm[b, 0] - xm[a, 0]
+    else:
+        b = nodes[1]
+        c = nodes[2]
+        e1 = xm[b] - xm[a]
+        e2 = xm[c] - xm[a]
+        normal[0] = e1[1] * e2[2] - e1[2] * e2[1]
+        normal[1] = e1[2] * e2[0] - e1[0] * e2[2]
+        normal[2] = e1[0] * e2[1] - e1[1] * e2[0]
+    norm = math.sqrt((normal * normal).sum())
+    if (normal * outward).sum() < 0.0:
+        norm = -norm
+    for d in range(normal.shape[0]):
+        normal[d] /= norm
+
+
+#: Split of a facet into simplices, by the facet's vertex count (DOLFINx vertex order).
+FACET_SIMPLICES = {2: np.array([[0, 1]]), 3: np.array([[0, 1, 2]]),
+                   4: np.array([[0, 1, 3], [0, 3, 2]])}
 
 
 class _SlaveContact:
@@ -100,11 +205,12 @@ class _SlaveContact:
         if solid.comm.size > 1:
             raise NotImplementedError("master-slave contact runs on one rank only so far: run "
                                       "contact scenes serially")
-        if solid.gdim != 2:
-            raise NotImplementedError(f"master-slave contact is written for 2-D meshes, got a "
-                                      f"{solid.gdim}-D mesh: use a 2-D mesh")
         self.solid = solid
         self.surface = CouplingSurface(solid, facet_tags, master_tags)
+        facet_nodes = self.surface.facet_nodes
+        split = FACET_SIMPLICES[facet_nodes.shape[1]]
+        self._simplices = np.ascontiguousarray(facet_nodes[:, split].reshape(-1, split.shape[1]))
+        self._simplex_facet = np.repeat(np.arange(len(facet_nodes)), len(split))
         self.diagnostics = {}
 
     def _slaves(self):
@@ -115,11 +221,11 @@ class _SlaveContact:
         solid = self.solid
         x, v, m, slaves, own = self._slaves()
         _, size, _, normal = self.surface.geometry(solid.x)
-        return push_back(x, v, m, slaves, own, solid.x, solid.v, solid.mass,
-                         self.surface.facet_nodes, normal, size, dt, apply)
+        return push_back(x, v, m, slaves, own, solid.x, solid.v, solid.mass, self._simplices,
+                         self._simplex_facet, normal, size, dt, apply)
 
     def penetrations(self):
-        """Number of slave points behind a master facet (within one facet length)."""
+        """Number of slave points behind a master facet (within one facet size)."""
         return self._sweep(1.0, False)[0]
 
     def correct(self, dt):
@@ -152,14 +258,14 @@ class MasterSlaveCoupling(_SlaveContact):
     to the facet's nodes (frictionless, momentum exact).
 
     Args:
-        solid: The :class:`~dolfinx_sph.fe.ExplicitSolid` (2-D, serial).
+        solid: The :class:`~dolfinx_sph.fe.ExplicitSolid` (serial).
         particles: The :class:`~dolfinx_sph.sph.SPHSolver`.
         facet_tags: Facet meshtags of the solid's mesh.
         tags: Tag or tags of the exterior facets the particles may hit.
 
     Raises:
         ValueError: a tag marks no facet, or tagged facets are interior ones.
-        NotImplementedError: under MPI or on a 3-D mesh.
+        NotImplementedError: under MPI.
     """
 
     def __init__(self, solid, particles, facet_tags, tags):
@@ -182,14 +288,14 @@ class FacetContact(_SlaveContact):
     symmetric contact pass a second instance with the roles swapped.
 
     Args:
-        solid: The :class:`~dolfinx_sph.fe.ExplicitSolid` (2-D, serial).
+        solid: The :class:`~dolfinx_sph.fe.ExplicitSolid` (serial).
         facet_tags: Facet meshtags of the solid's mesh.
         slave_tags: Tag or tags of the facets whose nodes are the slaves.
         master_tags: Tag or tags of the exterior facets they must not cross.
 
     Raises:
         ValueError: a tag marks no facet, or tagged master facets are interior ones.
-        NotImplementedError: under MPI or on a 3-D mesh.
+        NotImplementedError: under MPI.
     """
 
     def __init__(self, solid, facet_tags, slave_tags, master_tags):

@@ -121,6 +121,15 @@ def cell_kernels(cell_name):
         ``hourglass_coefficients``, ``internal_force`` and ``cell_pass`` (see their
         docstrings).
     """
+    def kernel(fn):
+        # numba keys a closure's disk cache on the pickled closure variables, and a
+        # dispatcher pickles with a uuid drawn per process: without a fixed name the
+        # kernels that call other kernels would recompile in every process (~20 s)
+        dispatcher = numba.njit(cache=True)(fn)
+        if hasattr(dispatcher, "_set_uuid"):
+            dispatcher._set_uuid(f"{__name__}.{cell_name}.{fn.__name__}")
+        return dispatcher
+
     DN = reference_gradients(cell_name)
     WEIGHT = reference_volume(cell_name)
     BASE = hourglass_base_vectors(cell_name)
@@ -130,7 +139,7 @@ def cell_kernels(cell_name):
     EXPONENT = (GDIM - 1.0) / GDIM
     HOURGLASS_SCALE = 1.0 / 2.0 ** (GDIM - 1)
 
-    @numba.njit
+    @kernel
     def jacobian(x, nodes, J, Jinv):
         """Fill J and its inverse Jinv at the cell centre; return det J."""
         for i in range(GDIM):
@@ -165,7 +174,7 @@ def cell_kernels(cell_name):
         Jinv[2, 2] = (J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]) * inv
         return det
 
-    @numba.njit
+    @kernel
     def gradients(Jinv, b):
         """b[a, i] = dN_a/dx_i = sum_k dN_a/dxi_k Jinv[k, i]."""
         for a in range(NV):
@@ -175,7 +184,7 @@ def cell_kernels(cell_name):
                     s += DN[a, k] * Jinv[k, i]
                 b[a, i] = s
 
-    @numba.njit
+    @kernel
     def add_stress_divergence(nodes, b, vol, S, c, pressure, f):
         """f[a, i] += V sum_j (S_ij - pressure delta_ij) dN_a/dx_j for the nodes of cell c."""
         for a in range(NV):
@@ -185,7 +194,7 @@ def cell_kernels(cell_name):
                     s += S[c, i, j] * b[a, j]
                 f[nodes[a], i] += vol * s
 
-    @numba.njit
+    @kernel
     def add_hourglass(x, v, nodes, b, coefficient, f, f_hg, gamma, hx, local_force):
         """Flanagan-Belytschko viscous hourglass force of one cell, added to f and f_hg.
 
@@ -219,13 +228,13 @@ def cell_kernels(cell_name):
                 f[nodes[a], i] += local_force[a, i]
                 f_hg[nodes[a], i] += local_force[a, i]
 
-    @numba.njit
+    @kernel
     def force_scratch():
         """Per-cell work arrays of the force kernels, allocated once per call."""
         return (np.empty((GDIM, GDIM)), np.empty((GDIM, GDIM)), np.empty((NV, GDIM)),
                 np.empty(NV), np.empty(GDIM), np.empty((NV, GDIM)))
 
-    @numba.njit
+    @kernel
     def signed_volumes(x, cells):
         """One-point (centre) volume of every cell, signed by its vertex orientation."""
         out = np.empty(cells.shape[0])
@@ -235,7 +244,7 @@ def cell_kernels(cell_name):
             out[c] = WEIGHT * jacobian(x, cells[c], J, Jinv)
         return out
 
-    @numba.njit
+    @kernel
     def critical_length(b):
         """Element-eigenvalue length of a cell from its gradients: dt_crit = length / c.
 
@@ -250,12 +259,12 @@ def cell_kernels(cell_name):
                 s += b[a, i] * b[a, i]
         return 2.0 / np.sqrt(NV * s)
 
-    @numba.njit
+    @kernel
     def hourglass_coefficient(hourglass, rho, c_long, vol):
         """Viscous hourglass coefficient of one cell, kg/s (Q_hg rho c V^((d-1)/d) / 2^(d-1))."""
         return hourglass * HOURGLASS_SCALE * rho * c_long * vol ** EXPONENT
 
-    @numba.njit
+    @kernel
     def hourglass_coefficients(hourglass, params, kinds, mat, rho, c, volume):
         """:func:`hourglass_coefficient` of every cell."""
         out = np.empty(mat.shape[0])
@@ -264,7 +273,7 @@ def cell_kernels(cell_name):
             out[cell] = hourglass_coefficient(hourglass, rho[cell], c_long, volume[cell])
         return out
 
-    @numba.njit
+    @kernel
     def stable_time_step(x, cells, params, kinds, mat, rho, c, L, eroded, bulk_quad,
                          bulk_lin):
         """Smallest stable step of the cells that are not eroded, s (before any CFL)."""
@@ -282,7 +291,7 @@ def cell_kernels(cell_name):
             dt = min(dt, stable_step(critical_length(b), c_long, trace, bulk_quad, bulk_lin))
         return dt
 
-    @numba.njit
+    @kernel
     def internal_force(x, v, cells, S, pressure, hourglass_coefficient, f, f_hg):
         """Internal force of every cell at the current geometry, added to f.
 
@@ -310,7 +319,7 @@ def cell_kernels(cell_name):
                 add_hourglass(x, v, nodes, b, hourglass_coefficient[c], f, f_hg, gamma, hx,
                               local_force)
 
-    @numba.njit
+    @kernel
     def cell_pass(x_old, x, v, cells, orientation, volume, cell_mass, params, kinds, mat, rho,
                   e, S, p, c, eps_p, T, damage, burn, q, L, eroded, bulk_quad, bulk_lin,
                   hourglass, dt, energy_dependent_eos, compute_force, f, f_hg):

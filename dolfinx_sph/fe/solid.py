@@ -311,6 +311,11 @@ class ExplicitSolid:
         else:
             self.v[:] = np.asarray(velocity, dtype=np.float64)
         self._apply_bcs(self.v, self.t)
+        if self.step_count == 0:
+            # the account is filled by each step; before the first one it must hold E_kin(0)
+            n = self.num_owned_nodes
+            local = 0.5 * float(np.sum(self.mass[:n, None] * self.v[:n] ** 2))
+            self.energy = dict(self.energy, kinetic=self.comm.allreduce(local, op=MPI.SUM))
 
     def external_force(self):
         """Nodal array (owned and ghost nodes, N) that other stages add forces into.

@@ -1,0 +1,72 @@
+"""The ball-impact scene (demos/impact_sphere.py): every method's --quick 2-D run."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+
+from test_demos import load_demo
+
+serial = pytest.mark.skipif(MPI.COMM_WORLD.size > 1,
+                            reason="the scene's contact and coupling run on one rank")
+
+
+@pytest.fixture(scope="module")
+def quick_runs(tmp_path_factory):
+    folder = str(tmp_path_factory.mktemp("impact"))
+    demo = load_demo("impact_sphere")
+    summaries = demo.main(["--quick", "--method", "all", "--output", folder])
+    return demo, os.path.join(folder, "2d"), {s["method"]: s for s in summaries}
+
+
+@serial
+def test_every_method_writes_its_files_without_nan(quick_runs):
+    demo, folder, summaries = quick_runs
+    assert set(summaries) == set(demo.METHODS)
+    for method, summary in summaries.items():
+        written = set(os.listdir(os.path.join(folder, method)))
+        assert {"history.csv", "summary.json", "snapshot.png"} <= written, method
+        assert ({"mesh.xdmf"} if method != "sph-only" else {"particles.pvd"}) <= written
+        assert summary["finite"], method
+        history = np.loadtxt(os.path.join(folder, method, "history.csv"), delimiter=",",
+                             skiprows=1)
+        assert np.isclose(history[-1, 0], summary["t_end"])
+    for name in ("velocity.png", "force.png", "penetrations.png", "energy.png", "summary.md"):
+        assert os.path.getsize(os.path.join(folder, name)) > 0
+    table = open(os.path.join(folder, "summary.md")).read()
+    assert all(f"| {m} |" in table for m in demo.METHODS)
+
+
+@serial
+def test_matching_degree_run_has_no_penetration_and_keeps_its_energy(quick_runs):
+    _, folder, summaries = quick_runs
+    matching = summaries["matching"]
+    assert matching["max_penetrations"] == 0
+    assert matching["energy_error"] < 0.05
+    # the plain hybrid baseline lets the finer particles through (the point of the method)
+    assert summaries["plain-hybrid"]["max_penetrations"] > 0
+    with open(os.path.join(folder, "matching", "summary.json")) as f:
+        assert json.load(f)["max_penetrations"] == 0
+
+
+@serial
+def test_contact_point_leaves_the_impact_speed_for_good(quick_runs):
+    """Identical materials: the interface takes about half the impact speed at once and the
+    ball decelerates; a contact that gave the ball back its 500 m/s (the elastic take-off
+    of an FE slip line) would fail this."""
+    demo, folder, _ = quick_runs
+    history = np.loadtxt(os.path.join(folder, "matching", "history.csv"), delimiter=",",
+                         skiprows=1)
+    t, v_ball = history[:, 0], history[:, 1]
+    after = t > 1.0e-6
+    assert np.all(np.abs(v_ball[after]) < 0.8 * demo.SPEED)
+    assert np.all(v_ball[after] < 0.0)                    # still moving into the target
+    assert abs(v_ball[-1]) < 0.5 * demo.SPEED
+
+
+@pytest.mark.skipif(MPI.COMM_WORLD.size == 1, reason="the refusal under mpirun")
+def test_refuses_to_run_under_mpi():
+    with pytest.raises(SystemExit, match="one rank"):
+        load_demo("impact_sphere").main(["--quick", "--output", "unused"])
