@@ -50,9 +50,9 @@ RADIUS, SPEED = 5.0e-3, 500.0
 TARGET = {2: (40.0e-3, 20.0e-3), 3: (30.0e-3, 15.0e-3)}
 #: Facet tags: the target's impact face and the FE ball's surface (fe-only).
 IMPACT_FACE, BALL_SURFACE = 1, 2
-#: Particle spacing of the sph-only run, in target cells: the coarser lattice makes its
-#: run time comparable with the coupled runs (the table reports both).
-SPH_ONLY_PER_CELL = 2
+#: Particles per target cell length in the sph-only run, by dimension: the coarser lattice
+#: puts its run time near the matching-degree run's (the table reports both).
+SPH_ONLY_PER_CELL = {2: 3, 3: 2}
 #: Cut-off of the smoothness figure, Hz: the ball's fundamental ring (2R / c ~ 1.6 us,
 #: 0.6 MHz) lies below it, the particle- and step-scale chatter (tens of MHz) above.
 SMOOTHNESS_CUTOFF = 2.0e6
@@ -94,7 +94,7 @@ class Scene:
         self.method, self.dim = method, dim
         self.material = al6061_t6()
         self.cell = 2.0 * RADIUS / resolution
-        self.dx = self.cell / ratio if method != "sph-only" else self.cell / SPH_ONLY_PER_CELL
+        self.dx = self.cell / (ratio if method != "sph-only" else SPH_ONLY_PER_CELL[dim])
         width, thick = TARGET[dim]
         n_w = 2 * int(round(0.5 * width / self.cell))   # even: a node on the axis
         n_t = int(round(thick / self.cell))
@@ -116,8 +116,11 @@ class Scene:
             pieces = [shapes.box_geometry(lo, hi, n)]
             if method == "fe-only":
                 centre[1] = RADIUS + 0.1 * self.cell
-                ball = (shapes.disc_geometry(centre, RADIUS, resolution) if dim == 2
-                        else shapes.ball_geometry(centre, RADIUS, resolution))
+                # the FE ball has the target's cell size, and at least 8 cells across
+                # (coarser O-grid balls lose more than 7 % of their volume)
+                n_ball = max(resolution, 8)
+                ball = (shapes.disc_geometry(centre, RADIUS, n_ball) if dim == 2
+                        else shapes.ball_geometry(centre, RADIUS, n_ball))
                 pieces.append(ball)
             mesh = shapes.from_pieces(comm, pieces)
             markers = {IMPACT_FACE: lambda x: np.isclose(x[1], 0.0)}
@@ -127,8 +130,9 @@ class Scene:
             self.tags = tag_boundary_facets(mesh, markers)
             self.solid = ExplicitSolid(mesh, self.material)
             if method == "fe-only":
-                self.solid.set_initial_velocity(
-                    lambda x: np.outer(down, x[1] > 0.0)[:dim])
+                # the ball lies 0.1 cells above the face (y = 0): split the bodies half-way
+                gap = 0.05 * self.cell
+                self.solid.set_initial_velocity(lambda x: np.outer(down, x[1] > gap)[:dim])
                 couplings = [FacetContact(self.solid, self.tags, BALL_SURFACE, IMPACT_FACE),
                              FacetContact(self.solid, self.tags, IMPACT_FACE, BALL_SURFACE)]
             else:
@@ -160,9 +164,9 @@ class Scene:
             X = self.solid.X0[:self.solid.num_owned_nodes]
             top = np.flatnonzero(np.isclose(X[:, 1], 0.0))
             self.target_node = top[np.argmin(np.linalg.norm(X[top] - axis, axis=1))]
-            self.target_nodes = np.flatnonzero(X[:, 1] <= 1e-12)
+            self.target_nodes = np.flatnonzero(X[:, 1] <= 0.05 * self.cell)
             if self.method == "fe-only":
-                ball = np.flatnonzero(X[:, 1] > 1e-12)
+                ball = np.flatnonzero(X[:, 1] > 0.05 * self.cell)
                 self.ball_node = ball[np.argmin(X[ball, 1] + 1e3 * np.abs(X[ball, 0]))]
         if self.particles is not None:
             ps = self.particles.ps
@@ -222,8 +226,10 @@ def run(method, args, comm):
                                   comm=comm) if scene.particles is not None else None
     instants = list(np.linspace(0.0, args.t_end, SNAPSHOTS))
     rows = []
+    probe_time = [0.0]
 
     def record(sim):
+        start = time.perf_counter()
         v_ball, v_target = scene.contact_velocities()
         e = sim.energy()
         rows.append((sim.t, v_ball, v_target, scene.target_momentum(), scene.penetrations(),
@@ -234,11 +240,20 @@ def run(method, args, comm):
             for writer in (mesh_out, particle_out):
                 if writer is not None:
                     writer.write(sim.t)
+        probe_time[0] += time.perf_counter() - start
 
     record(scene.sim)
+    probe_time[0] = 0.0
     start = time.perf_counter()
-    scene.sim.run(args.t_end, callback=record)
-    wall = time.perf_counter() - start
+    stopped = None
+    try:
+        scene.sim.run(args.t_end, callback=record)
+    except FloatingPointError as err:
+        # a method that cannot finish the scene (e.g. crushed FE cells) is a result too
+        # (the state of the failed step is not recorded: the history ends before it)
+        stopped = str(err)
+    # the scene's own cost: the probes, plots and files of this demo are not part of it
+    wall = time.perf_counter() - start - probe_time[0]
     for writer in (mesh_out, particle_out):
         if writer is not None and hasattr(writer, "close"):
             writer.close()
@@ -248,6 +263,7 @@ def run(method, args, comm):
     np.savetxt(os.path.join(folder, "history.csv"), history, delimiter=",",
                header=",".join(columns), comments="")
     summary = summarise(scene, history, wall)
+    summary["stopped"] = stopped
     with open(os.path.join(folder, "summary.json"), "w") as out:
         json.dump(summary, out, indent=1)
     snapshot(scene, os.path.join(folder, "snapshot.png"))
@@ -263,7 +279,7 @@ def interface_force(history):
 def summarise(scene, history, wall):
     t = history[:, 0]
     tf, force = interface_force(history)
-    steps = len(t) - 1
+    steps = scene.sim.step_count
     return {
         "method": scene.method, "dim": scene.dim,
         "cells_per_diameter": int(round(2 * RADIUS / scene.cell)),
@@ -365,16 +381,20 @@ def compare(folder):
         fig.savefig(os.path.join(folder, name), dpi=150, bbox_inches="tight")
         plt.close(fig)
     summaries = [json.load(open(os.path.join(folder, m, "summary.json"))) for m, _ in runs]
-    lines = ["| method | cells | particles | steps | wall (s) | ms/step | v_ball end (m/s) | "
+    lines = ["| method | cells | particles | t reached (us) | steps | wall (s) | ms/step | "
+             "v_ball end (m/s) | "
              "v_target end (m/s) | peak force (N) | HF force | HF velocity | "
              "max penetrations | energy error |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for s in summaries:
-        lines.append(f"| {s['method']} | {s['cells']} | {s['particles']} | {s['steps']} | "
+        reached = f"{1e6 * s['t_end']:.2f}" + (" (stopped)" if s.get("stopped") else "")
+        lines.append(f"| {s['method']} | {s['cells']} | {s['particles']} | {reached} | "
+                     f"{s['steps']} | "
                      f"{s['wall_time']:.1f} | {1e3 * s['time_per_step']:.2f} | "
                      f"{s['v_ball_end']:.1f} | {s['v_target_end']:.1f} | "
                      f"{s['peak_force']:.3e} | {s['hf_force']:.3f} | {s['hf_velocity']:.3f} | "
                      f"{s['max_penetrations']} | {100 * s['energy_error']:.2f} % |")
+    lines += [f"\n{s['method']} stopped: {s['stopped']}" for s in summaries if s.get("stopped")]
     with open(os.path.join(folder, "summary.md"), "w") as out:
         out.write("\n".join(lines) + "\n")
     return summaries
@@ -396,7 +416,8 @@ def main(argv=None):
         print(f"{method:13s} {summary['steps']:5d} steps {summary['wall_time']:7.1f} s  "
               f"v_ball {summary['v_ball_end']:8.1f} m/s  HF force {summary['hf_force']:.3f}  "
               f"penetrations {summary['max_penetrations']}  "
-              f"energy error {100 * summary['energy_error']:.2f} %")
+              f"energy error {100 * summary['energy_error']:.2f} %"
+              + (f"  STOPPED: {summary['stopped']}" if summary["stopped"] else ""))
     compare(os.path.join(args.output, f"{args.dim}d"))
     print(f"figures and summary.md in {os.path.join(args.output, f'{args.dim}d')}")
     return results

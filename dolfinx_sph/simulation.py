@@ -42,7 +42,20 @@ def _merge_sources(parts):
         return parts[0] if parts else None
     cat = {name: np.concatenate([getattr(p, name) for p in parts])
            for name in ("x", "v", "m", "rho", "h", "c", "p", "S")}
-    return Sources(**cat)
+    return Sources(**cat, want_energy=any(p.energy is not None for p in parts))
+
+
+def _hand_back_energy(parts, merged):
+    """Give each coupling's kinematic sources their share of the merged sources' energy."""
+    if merged is None or merged.energy is None:
+        return
+    start = 0
+    for part in parts:
+        if part is None or not len(part):
+            continue
+        if part is not merged and part.energy is not None:
+            part.energy[:] = merged.energy[start:start + len(part)]
+        start += len(part)
 
 
 class Simulation:
@@ -142,13 +155,19 @@ class Simulation:
         t4 = clock()
         for coupling in self._corrections:
             coupling.correct(dt)
-        sources = _merge_sources([c.kinematic_sources() for c in self._virtual])
+        moved = [c.kinematic_sources() for c in self._virtual]
+        sources = _merge_sources(moved)
         t5 = clock()
         if solid is not None:
             solid.update_stress(dt)
         t6 = clock()
         if sph is not None:
             sph.update_material(dt, sources=sources)
+            # the virtual particles' half of the pair work goes to the cells they stand for
+            _hand_back_energy(moved, sources)
+            for coupling, part in zip(self._virtual, moved):
+                if part is not None and part.energy is not None:
+                    coupling.absorb_energy(part)
         t7 = clock()
         self.timings["fe"] += (t4 - t3) + (t6 - t5)
         self.timings["coupling"] += t5 - t4
@@ -270,9 +289,7 @@ class Simulation:
             dt = min(dt, t_end - self.t)
             self.step(dt)
             steps += 1
-            if self.solid is not None and not np.isfinite(self.solid.energy["kinetic"]):
-                raise FloatingPointError(f"NaN in the FE velocities at step {self.step_count} "
-                                         f"(t = {self.t:.4e} s): reduce cfl")
+            self._check_finite()
             if callback is not None and steps % every == 0:
                 callback(self)
             if checkpoint and checkpoint_every and steps % checkpoint_every == 0:
@@ -283,7 +300,67 @@ class Simulation:
             self.save_checkpoint(checkpoint)
         self.wall_time += time.perf_counter() - start
         logger.info("%d steps to t = %.4e s in %.2f s", steps, self.t, self.wall_time)
+        self._log_energy_balance()
         return steps
+
+    # -- guards ---------------------------------------------------------------------------
+    def _check_finite(self):
+        """Stop at the step where a NaN or inf first appears, naming where (collective).
+
+        One sum per part per step detects it; only then are the arrays searched, in the
+        order the step computes them, so the message names the first stage that has it.
+        """
+        bad = False
+        if self.solid is not None:
+            bad = not np.isfinite(self.solid.energy["kinetic"])
+        if self.particles is not None:
+            kinetic = self.particles.kinetic_energy()  # collective for distributed particles
+            bad = bad or not np.isfinite(kinetic)
+        if not self.comm.allreduce(bad, op=MPI.LOR):
+            return
+        where = self._locate_non_finite()
+        found = [w for w in self.comm.allgather(where) if w]
+        raise FloatingPointError(
+            f"NaN/inf at step {self.step_count} (t = {self.t:.4e} s), first in "
+            f"{found[0] if found else 'the energy sums'}: reduce cfl or check the "
+            "material data and loading of that part")
+
+    def _locate_non_finite(self):
+        """The first non-finite entry of this rank, in stage order (or None)."""
+        checks = []
+        if self.solid is not None:
+            s = self.solid
+            checks += [("FE internal force", s.f_int, "node", s.x),
+                       ("FE cell pressure", s.state.p, "cell", None),
+                       ("FE cell deviatoric stress", s.state.S, "cell", None),
+                       ("FE velocity", s.v, "node", s.x)]
+        if self.particles is not None:
+            solver = getattr(self.particles, "solver", self.particles)
+            ps = solver.ps
+            n = ps.n_owned
+            checks += [("SPH acceleration", solver.acc[:n], "particle", ps.x),
+                       ("SPH density", ps.rho[:n], "particle", ps.x),
+                       ("SPH pressure", ps.p[:n], "particle", ps.x),
+                       ("SPH velocity", ps.v[:n], "particle", ps.x)]
+        for stage, values, kind, x in checks:
+            finite = np.isfinite(values.reshape(len(values), -1)).all(axis=1)
+            if not finite.all():
+                i = int(np.flatnonzero(~finite)[0])
+                if kind == "particle":
+                    i_name = f"particle gid {int(solver.ps.gid[i])}"
+                else:
+                    i_name = f"{kind} {i} of rank {self.comm.rank}"
+                at = f" at x = {np.array2string(x[i], precision=4)}" if x is not None \
+                    and np.isfinite(x[i]).all() else ""
+                return f"the {stage} of {i_name}{at}"
+        return None
+
+    def _log_energy_balance(self):
+        """Energy account at the end of a run (rank 0 logs it)."""
+        e = self.energy()
+        if self.comm.rank == 0:
+            logger.info("energy at t = %.4e s: %s", self.t,
+                        ", ".join(f"{k} {v:.6e} J" for k, v in e.items()))
 
     # -- checkpoint / restart -------------------------------------------------------------
     def _checkpoint_file(self, folder):

@@ -443,6 +443,13 @@ class ExplicitSolid:
         # One reduction per step: the energy account and the inversion count together.
         self.energy, count = self._energy_account(internal_n, inverted)
         if count:
+            # a NaN in the nodes makes every test on their cells fail: say which it is
+            local = not np.isfinite(self.x).all()
+            if self.comm.allreduce(local, op=MPI.LOR):
+                raise FloatingPointError(
+                    f"NaN/inf at step {self.step_count + 1} (t = {self.t + dt:.4e} s), first in "
+                    "the FE nodal positions (from the stress or force of the step before): "
+                    "reduce cfl or check the material data and loading")
             raise FloatingPointError(
                 f"{count} cells inverted at step {self.step_count + 1} (t = {self.t + dt:.4e} s, "
                 f"first local cell {first}): reduce the CFL factor or the loading, or enable "

@@ -71,9 +71,13 @@ class Sources:
         x, v: (Ns, dim) position and velocity.
         m, rho, h, c: (Ns,) mass, density, smoothing length, sound speed.
         p: (Ns,) pressure; S: (Ns, 3, 3) deviatoric stress (default 0).
+        want_energy: the material update also fills :attr:`energy` (J/kg): the sources'
+            own half of the step's pair work, which a real particle in their place would
+            have taken as internal energy (a coupling gives it to the body the sources
+            stand for).
     """
 
-    def __init__(self, x, v, m, rho, h, c, p, S=None):
+    def __init__(self, x, v, m, rho, h, c, p, S=None, *, want_energy=False):
         self.x = np.ascontiguousarray(x, dtype=np.float64)
         n, dim = self.x.shape
         self.v = np.ascontiguousarray(v, dtype=np.float64).reshape(n, dim)
@@ -85,6 +89,7 @@ class Sources:
         self.S = (np.zeros((n, 3, 3)) if S is None
                   else np.ascontiguousarray(S, dtype=np.float64).reshape(n, 3, 3))
         self.e = np.zeros(n)  # conductivity is not applied to source pairs
+        self.energy = np.zeros(n) if want_energy else None
         if n and ((self.m <= 0).any() or (self.rho <= 0).any() or (self.h <= 0).any()):
             raise ValueError("Sources: every source needs m > 0, rho > 0 and h > 0")
 
@@ -115,6 +120,9 @@ class SPHSolver:
         allow_overlap: only warn (instead of raising) when bodies overlap at start.
         symmetry: sequence of :class:`SymmetryPlane` (mirror particles; serial set-ups:
             the images are made from the particles this solver holds).
+        burn: None or a :class:`dolfinx_sph.detonation.ProgrammedBurn` built on these
+            particles: the explosive particles' burn fraction is reset to 0, set at t = 0
+            and then before every constitutive update (None: no burn work at all).
 
     Raises:
         ValueError: on bad particles (see ParticleSet.validate) or overlapping bodies.
@@ -123,7 +131,7 @@ class SPHSolver:
     def __init__(self, particles, table, *, kernel="cubic_spline", alpha=DEFAULT_ALPHA,
                  beta=DEFAULT_BETA, artificial_stress=None, xsph=0.0, evolve_h=False,
                  cfl=DEFAULT_CFL, skin_factor=0.3, reorder=True, allow_overlap=False,
-                 density="continuity", conductivity=0.0, symmetry=()):
+                 density="continuity", conductivity=0.0, symmetry=(), burn=None):
         particles.validate()
         self.symmetry = check_planes(symmetry, particles.dim)
         if density not in ("continuity", "summation"):
@@ -156,6 +164,10 @@ class SPHSolver:
         self._dt_kick = 0.0
         self.timings = {"search": 0.0, "forces": 0.0, "kinematics": 0.0, "material": 0.0}
         self._check_overlap(allow_overlap)
+        self.burn = burn
+        if burn is not None:  # ghosts too: the first force pass reads their p
+            burn.reset(particles, stop=particles.n)
+            burn.apply(particles, self.time, stop=particles.n)
         n = particles.n
         self.acc = np.zeros((particles.n_owned, particles.dim))
         self._resize(n)
@@ -407,6 +419,17 @@ class SPHSolver:
                       s.x, s.v, s.m, s.rho, s.h, s.v, s.c,
                       True, self.has_strength, self.alpha, self.beta, use_R, nexp, inv_wdp,
                       self._work, self._work_dev, self._L, self._drho, True)
+        if s.energy is not None:
+            # the same pairs seen from the sources (their stress, the particles' motion)
+            Ps, Rs = self._source_arrays(s, use_R, self._art_stress_options()[1])
+            off, ind = cross_pairs(s.x[:, :dim], s.h, ps.x[:no], ps.h[:no])
+            ns = len(s)
+            material_pass(self.kernel, dim, ns, off, ind,
+                          s.x, s.v, s.h, s.v, s.rho, s.c, Ps, Rs, s.p,
+                          ps.x, ps.v, ps.m, ps.rho, ps.h, self._v_old, ps.c,
+                          True, False, self.alpha, self.beta, use_R, nexp, inv_wdp,
+                          s.energy, np.zeros(ns), np.zeros((ns, 3, 3)), np.zeros(ns), False)
+            s.energy *= self._dt_kick  # over the same interval as the particles' e
 
     def _image_material_pass(self, inv_wdp):
         """Add the pair work and kinematic rates with the images of the force pass."""
@@ -489,6 +512,8 @@ class SPHSolver:
             e[:] = e_new - self._dt_kick * self._work_dev
         else:
             e[:] = e_new
+        if self.burn is not None:
+            self.burn.apply(ps, self.time)  # F at the end of the step, before p(rho, e)
         update_points(self.table.params, self.table.kinds, ps.mat[:no], self._L, dt,
                       *ps.material_arrays(no))
         e[:] = e_new
