@@ -45,6 +45,17 @@ def _merge_sources(parts):
     return Sources(**cat, want_energy=any(p.energy is not None for p in parts))
 
 
+def _pair_with_force_pass(moved, merged, force_parts, force_merged):
+    """Mark the merged moved sources as the moved copy of the merged force-pass sources
+    when every part is the moved copy of the part used in that pass."""
+    if merged is None or merged is force_merged or force_merged is None:
+        return
+    kept = [p for p in moved if p is not None and len(p)]
+    used = [p for p in force_parts if p is not None and len(p)]
+    if len(kept) == len(used) and all(k.previous is u for k, u in zip(kept, used)):
+        merged.previous = force_merged
+
+
 def _hand_back_energy(parts, merged):
     """Give each coupling's kinematic sources their share of the merged sources' energy."""
     if merged is None or merged.energy is None:
@@ -102,6 +113,8 @@ class Simulation:
         self._t = 0.0
         self._steps = 0
         self._dt_prev = None
+        self._force_sources = ([], None)
+        self._step_coupling_work = 0.0
 
     @property
     def t(self):
@@ -157,6 +170,7 @@ class Simulation:
             coupling.correct(dt)
         moved = [c.kinematic_sources() for c in self._virtual]
         sources = _merge_sources(moved)
+        _pair_with_force_pass(moved, sources, *self._force_sources)
         t5 = clock()
         if solid is not None:
             solid.update_stress(dt)
@@ -183,7 +197,8 @@ class Simulation:
         t0 = clock()
         parts = [c.make_sources() for c in self._virtual]
         t1 = clock()
-        reaction = self.particles.compute_forces(sources=_merge_sources(parts))
+        merged = _merge_sources(parts)
+        reaction = self.particles.compute_forces(sources=merged)
         t2 = clock()
         forces = self._split(parts, reaction)
         dropped = [c.tensile(f) for c, f in zip(self._virtual, forces)]
@@ -192,8 +207,10 @@ class Simulation:
             # contact mode: recompute without the virtual particles pulled out of the solid
             parts = [c.keep_only(~mask) if mask is not None else p
                      for c, p, mask in zip(self._virtual, parts, dropped)]
-            reaction = self.particles.compute_forces(sources=_merge_sources(parts))
+            merged = _merge_sources(parts)
+            reaction = self.particles.compute_forces(sources=merged)
             forces = self._split(parts, reaction)
+        self._force_sources = (parts, merged)
         t3 = clock()
         for coupling, force in zip(self._virtual, forces):
             coupling.return_forces(force)
@@ -219,7 +236,8 @@ class Simulation:
         dt_kick = 0.5 * dt if self._dt_prev is None else 0.5 * (dt + self._dt_prev)
         v_mid = 0.5 * (v_before + self.solid.v)
         local = sum(float(np.sum(c._f_nodes * v_mid)) for c in self._virtual)
-        self.coupling_work += dt_kick * self.comm.allreduce(local, op=MPI.SUM)
+        self._step_coupling_work = dt_kick * self.comm.allreduce(local, op=MPI.SUM)
+        self.coupling_work += self._step_coupling_work
 
     def energy(self):
         """Energy account of the scene (collective), J (per metre depth in 2-D).
@@ -228,18 +246,33 @@ class Simulation:
         external forces other than the couplings; constant in a free elastic scene up to
         the time-integration error and the interface dissipation.
         """
+        # the coupling work through t_n, like the solid's account: the kick just taken
+        # spans t_n-1/2 .. t_n+1/2 and counts half
+        coupling_work = self.coupling_work - 0.5 * self._step_coupling_work
         e = {"fe_kinetic": 0.0, "fe_internal": 0.0, "fe_hourglass": 0.0, "external_work": 0.0,
-             "sph_kinetic": 0.0, "sph_internal": 0.0, "coupling_work": self.coupling_work}
+             "sph_kinetic": 0.0, "sph_internal": 0.0, "coupling_work": coupling_work}
         if self.solid is not None:
             fe = self.solid.energy
-            e.update(fe_kinetic=fe["kinetic"], fe_internal=fe["internal"],
+            # the solid's account at t_n was taken before the couplings gave its cells
+            # their share of the kick's pair work; half of that kick is before t_n
+            absorbed = self.comm.allreduce(
+                sum(getattr(c, "step_absorbed", 0.0) for c in self._virtual), op=MPI.SUM)
+            e.update(fe_kinetic=fe["kinetic"], fe_internal=fe["internal"] + 0.5 * absorbed,
                      fe_hourglass=fe["hourglass"],
-                     external_work=fe["external_work"] - self.coupling_work)
+                     external_work=fe["external_work"] - coupling_work)
         if self.particles is not None:
-            kinetic, internal = self.particles.kinetic_energy(), self.particles.internal_energy()
-            if not hasattr(self.particles, "comm"):
-                kinetic = self.comm.allreduce(kinetic, op=MPI.SUM)
-                internal = self.comm.allreduce(internal, op=MPI.SUM)
+            if self.solid is not None:
+                # at the FE account's instant t_n (the particles' state is at t_n+1/2)
+                solver = getattr(self.particles, "solver", self.particles)
+                kinetic, internal = solver.energies_at_force_pass()
+                kinetic, internal = self.comm.allreduce(np.array([kinetic, internal]),
+                                                        op=MPI.SUM)
+            else:
+                kinetic = self.particles.kinetic_energy()
+                internal = self.particles.internal_energy()
+                if not hasattr(self.particles, "comm"):
+                    kinetic = self.comm.allreduce(kinetic, op=MPI.SUM)
+                    internal = self.comm.allreduce(internal, op=MPI.SUM)
             e.update(sph_kinetic=kinetic, sph_internal=internal)
         e["total"] = (e["fe_kinetic"] + e["fe_internal"] + e["fe_hourglass"] + e["sph_kinetic"]
                       + e["sph_internal"] - e["external_work"])

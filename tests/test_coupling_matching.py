@@ -1,4 +1,9 @@
-"""Matching-degree FE-SPH coupling: interface power, momentum, penetration, bad input."""
+"""Matching-degree FE-SPH coupling: interface power, momentum, penetration, bad input.
+
+Run serially, with ``mpirun -n 2`` and ``mpirun -n 3 --oversubscribe``: under MPI the mesh is
+partitioned by DOLFINx and the particles are a DistributedSPH; the figures checked are
+global (allreduced) and the tolerances those of the serial runs.
+"""
 
 import numpy as np
 import pytest
@@ -8,25 +13,30 @@ import dolfinx.mesh
 
 from dolfinx_sph import Simulation
 from dolfinx_sph.coupling import MatchingDegreeCoupling, PlainHybridCoupling
-from dolfinx_sph.coupling.problems import block_and_particles, transmission
+from dolfinx_sph.coupling.problems import (block_and_particles, particle_solver,
+                                           solver_particles, transmission)
 from dolfinx_sph.coupling.subcells import subcell_table
 from dolfinx_sph.materials import MaterialTable, elastic
 from dolfinx_sph.sph import SPHSolver, box
 
-serial = pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="the coupling is serial so far")
+COMM = MPI.COMM_WORLD
 
 RHO, E, NU = 2700.0, 70e9, 0.33  # aluminium, verification.md section 2
 SIZE = 0.01  # FE block edge, m
 
 
 def scene(*, n=8, ratio=2.0, speed=100.0, fe_speed=0.0, cls=MatchingDegreeCoupling,
-          gap=0.5, **options):
+          gap=0.5, comm=COMM, distributed=None, **options):
     """Square FE block [0, SIZE]^2 (n x n quads, right face tag 2) and a particle block to
     its right moving at -speed; particle spacing = cell size / ratio."""
     solid, sph, tags = block_and_particles(size=SIZE, n=n, ratio=ratio, speed=speed,
                                            material=elastic(RHO, E, NU), fe_speed=fe_speed,
-                                           gap=gap)
+                                           gap=gap, comm=comm, distributed=distributed)
     return solid, sph, cls(solid, sph, tags, 2, **options), tags
+
+
+def global_sum(comm, value):
+    return comm.allreduce(float(value), op=MPI.SUM)
 
 
 @pytest.mark.parametrize("cell", ["triangle", "quadrilateral", "tetrahedron", "hexahedron"])
@@ -40,7 +50,6 @@ def test_subcells_partition_the_cell(cell, eps):
     assert np.allclose(N.mean(axis=0), 1.0 / N.shape[1], atol=1e-14)
 
 
-@serial
 @pytest.mark.parametrize("transfer", ["surface", "volume"])
 @pytest.mark.parametrize("cls", [MatchingDegreeCoupling, PlainHybridCoupling])
 def test_power_and_momentum_of_a_free_collision(cls, transfer):
@@ -51,8 +60,10 @@ def test_power_and_momentum_of_a_free_collision(cls, transfer):
                                     transfer=transfer)
     sim = Simulation(solid=solid, particles=sph, couplings=[coupling])
     p0 = sim.momentum()
-    scale = (np.sum(solid.mass[:solid.num_owned_nodes]) * 20.0
-             + np.sum(sph.ps.m * np.linalg.norm(sph.ps.v, axis=1)))
+    ps = solver_particles(sph)
+    no = ps.n_owned
+    scale = global_sum(COMM, np.sum(solid.mass[:solid.num_owned_nodes]) * 20.0
+                       + np.sum(ps.m[:no] * np.linalg.norm(ps.v[:no], axis=1)))
     worst = {"power": 0.0, "momentum": 0.0, "active": 0, "inside": 0}
 
     def check(s):
@@ -74,10 +85,10 @@ def test_power_and_momentum_of_a_free_collision(cls, transfer):
     assert worst["inside"] == 0
     # the blocks pushed each other: the FE block gained momentum to the left
     n = solid.num_owned_nodes
-    assert (solid.mass[:n] * solid.v[:n, 0]).sum() < 0.5 * solid.mass[:n].sum() * 20.0
+    assert global_sum(COMM, (solid.mass[:n] * solid.v[:n, 0]).sum()) \
+        < 0.5 * global_sum(COMM, solid.mass[:n].sum()) * 20.0
 
 
-@serial
 @pytest.mark.parametrize("speed", [100.0, 1000.0])
 def test_fine_particles_do_not_penetrate(speed):
     """Particles six times finer than the mesh (dx = L/6) driven onto a coarse block: no
@@ -95,7 +106,6 @@ def test_fine_particles_do_not_penetrate(speed):
     assert len(eps[-1]) >= 5 and eps[-1][4] > 0  # the matching degree is 5 on the facets
 
 
-@serial
 def test_bad_input_names_the_fix():
     solid, sph, coupling, tags = scene()
     with pytest.raises(ValueError, match="marks no facet"):
@@ -114,12 +124,14 @@ def test_bad_input_names_the_fix():
     with pytest.raises(ValueError, match="interior facets"):
         MatchingDegreeCoupling(solid, sph, inner_tags, 5)
     inside = box([0.5 * SIZE, 0.0], [0.6 * SIZE, 0.1 * SIZE], 0.05 * SIZE, RHO)
+    table = MaterialTable([elastic(RHO, E, NU)])
     with pytest.raises(ValueError, match="4 particles start inside FE cells"):
-        MatchingDegreeCoupling(solid, SPHSolver(inside, MaterialTable([elastic(RHO, E, NU)])),
-                               tags, 2)
+        MatchingDegreeCoupling(solid, particle_solver(inside, table), tags, 2)
+    if COMM.size > 1:
+        with pytest.raises(ValueError, match="DistributedSPH"):
+            MatchingDegreeCoupling(solid, SPHSolver(inside, table), tags, 2)
 
 
-@serial
 def test_fe_only_and_particles_only_scenes_run():
     solid, sph, _, _ = scene()
     Simulation(solid=solid).run(1e-7)
@@ -128,7 +140,6 @@ def test_fe_only_and_particles_only_scenes_run():
     assert sim.step_count > 0 and sim.t == pytest.approx(1e-7)
 
 
-@serial
 @pytest.mark.parametrize("ratio", [1.0, 2.0])
 def test_transmission_reflects_less_than_two_percent(ratio):
     """Pulse from the FE side through an FE|SPH interface in one material (16-spacing
@@ -137,6 +148,72 @@ def test_transmission_reflects_less_than_two_percent(ratio):
     result = transmission(ratio, side="fe", ramp=16.0, width=24)
     assert result["reflected"] <= 0.02
     assert result["transmitted"] == pytest.approx(1.0, abs=0.02)
+
+
+def collision_history(comm, distributed, cls, transfer, t_end=3e-6, mode="tied"):
+    """The free collision of test_power_and_momentum_of_a_free_collision: the total reaction
+    on the virtual particles at every step, the final energies and momentum."""
+    solid, sph, coupling, _ = scene(fe_speed=20.0, speed=80.0, cls=cls, comm=comm,
+                                    distributed=distributed, count_penetrations=True,
+                                    transfer=transfer, mode=mode)
+    sim = Simulation(solid=solid, particles=sph, couplings=[coupling])
+    history = {"t": [], "force": [], "virtual": [], "inside": []}
+
+    def record(s):
+        d = coupling.diagnostics
+        history["t"].append(s.t)
+        history["force"].append(d["force"].copy())
+        history["virtual"].append(d["virtual_particles"])
+        history["inside"].append(d["penetrations"])
+
+    sim.run(t_end, callback=record)
+    out = {k: np.array(v) for k, v in history.items()}
+    energy = sim.energy()
+    out["energy"] = np.array([energy[k] for k in sorted(energy)])
+    out["momentum"] = sim.momentum()
+    return out
+
+
+@pytest.mark.parametrize("transfer", ["surface", "volume"])
+@pytest.mark.parametrize("cls", [MatchingDegreeCoupling, PlainHybridCoupling])
+def test_distributed_coupling_matches_serial(cls, transfer):
+    """The free collision with the mesh partitioned over all ranks and DistributedSPH
+    particles (on one rank: DistributedSPH against SPHSolver) against the serial run on
+    each rank (COMM_SELF): the same virtual-particle count and total reaction at every
+    step, and the same energies and momentum, to round-off (measured 1.4e-14 / 1.9e-14 of
+    the largest reaction at n = 2 for the two transfers)."""
+    par = collision_history(COMM, True, cls, transfer)
+    ref = collision_history(MPI.COMM_SELF, False, cls, transfer)
+    assert_agree(par, ref)
+
+
+def test_distributed_contact_mode_matches_serial():
+    """Contact mode through the rebound (8 us): the virtual particles that the particles
+    pull are dropped, under MPI by their owner on the reaction summed over the copies; the
+    same particles are dropped at every step as serially, with the same reactions."""
+    par = collision_history(COMM, True, MatchingDegreeCoupling, "surface", 8e-6, "contact")
+    ref = collision_history(MPI.COMM_SELF, False, MatchingDegreeCoupling, "surface", 8e-6,
+                            "contact")
+    assert ref["virtual"].min() < ref["virtual"].max()  # some were dropped
+    assert_agree(par, ref)
+
+
+def assert_agree(par, ref):
+    """Per-step virtual-particle counts equal, times, reactions, impulse, energies and
+    momentum to 1e-10 relative (dt follows the state: round-off reaches it)."""
+    assert len(par["t"]) == len(ref["t"])
+    assert np.allclose(par["t"], ref["t"], rtol=1e-10, atol=0.0)
+    assert np.array_equal(par["virtual"], ref["virtual"])
+    assert par["virtual"].max() > 0 and par["inside"].max() == 0
+    scale = np.abs(ref["force"]).max()
+    assert np.abs(par["force"] - ref["force"]).max() <= 1e-10 * scale
+    impulse = np.diff(par["t"], prepend=0.0) @ par["force"]
+    impulse_ref = np.diff(ref["t"], prepend=0.0) @ ref["force"]
+    assert np.abs(impulse - impulse_ref).max() <= 1e-10 * np.abs(impulse_ref).max()
+    assert np.allclose(par["energy"], ref["energy"], rtol=1e-10,
+                       atol=1e-10 * np.abs(ref["energy"]).max())
+    p_scale = np.abs(ref["momentum"]).max()
+    assert np.abs(par["momentum"] - ref["momentum"]).max() <= 1e-10 * p_scale
 
 
 @pytest.mark.parametrize("nfv", [2, 3, 4])

@@ -16,9 +16,11 @@ from dolfinx_sph.parallel import (
     load_imbalance,
     migrate,
     needs_rebalance,
+    owned_bounding_boxes,
     rcb_decompose,
     rcb_owner,
     return_to_owner,
+    send_to_boxes,
     send_to_ranks,
     update_ghosts,
 )
@@ -207,6 +209,47 @@ def test_send_to_ranks_and_return_to_owner_sum_over_copies():
     lists = [list(ranks[offsets[i] : offsets[i + 1]]) for i in range(len(copies))]
     same, _ = send_to_ranks(COMM, lists, owned, names=["gid"])
     assert np.array_equal(same["gid"], received["gid"])
+
+
+@pytest.mark.parametrize("check", [True, False])
+def test_send_to_boxes_reaches_every_rank_with_a_point_in_reach(check):
+    """Items (the coupling's virtual particles) reach every rank owning a target (a real
+    particle) within their radius; the per-copy values come back summed."""
+    targets = migrate(COMM, rcb_decompose(COMM, local_share(global_set(400, 2))["x"]),
+                      local_share(global_set(400, 2)))
+    items = local_share(global_set(90, 2, seed=5))
+    radius = 0.02 + 0.1 * items["h"]
+    lo, hi = owned_bounding_boxes(COMM, targets["x"])
+    received, route = send_to_boxes(COMM, items, radius, lo, hi, check=check)
+    # brute force: pairs (item gid, target owner rank) within the radius
+    all_items = gather_sorted(items)
+    all_x = np.concatenate(COMM.allgather(targets["x"]))
+    owner = np.repeat(np.arange(COMM.size), COMM.allgather(len(targets["x"])))
+    r_all = 0.02 + 0.1 * all_items["h"]
+    dist = np.linalg.norm(all_items["x"][:, None, :] - all_x[None, :, :], axis=2)
+    need = {(int(g), int(owner[j])) for g, j in zip(*np.nonzero(dist <= r_all[:, None]))}
+    got = set()
+    for rank, gids in enumerate(COMM.allgather(received["gid"])):
+        got.update((int(g), rank) for g in gids)
+    assert need <= got
+    assert need  # the test reaches some rank at all
+    back = return_to_owner(route, {"one": np.ones(route.n_recv)})
+    assert np.array_equal(back["one"], np.diff(route_offsets(route, len(items["x"]))))
+
+
+def route_offsets(route, n):
+    """Copies per local item of a route, as CSR offsets."""
+    return np.concatenate(([0], np.cumsum(np.bincount(route.send_index, minlength=n))))
+
+
+def test_send_to_boxes_rejects_a_bad_radius_on_every_rank():
+    items = local_share(global_set(30, 2))
+    lo, hi = owned_bounding_boxes(COMM, items["x"])
+    radius = np.full(len(items["x"]), 0.1)
+    if COMM.rank == COMM.size - 1 and len(radius):
+        radius[0] = -1.0
+    with pytest.raises(ValueError, match="radius"):
+        send_to_boxes(COMM, items, radius, lo, hi)
 
 
 def test_nan_positions_raise_on_every_rank():

@@ -4,6 +4,11 @@ Per step (docs/coupling.md): the active coupling facets and their matching degre
 from the real particles near them; the cells behind them turned into eps^d virtual
 particles each; the SPH pass returns the exact reaction on every virtual particle; the
 reaction goes back to the cell's nodes with the transpose of the velocity interpolation.
+
+Under MPI (docs/coupling.md, "Parallel"): the facet degrees are reduced over the ranks; the
+rank that owns a cell makes its virtual particles and sends a copy to every rank whose owned
+particles' bounding box lies within one pair support; the reactions on the copies come back
+to it, summed, and go to the nodes (the solid's reverse scatter adds the ghost-node parts).
 """
 
 import logging
@@ -15,6 +20,8 @@ from mpi4py import MPI
 from dolfinx_sph.coupling import kernels
 from dolfinx_sph.coupling.subcells import subcell_table
 from dolfinx_sph.coupling.surface import CouplingSurface
+from dolfinx_sph.parallel.exchange import forward, return_to_owner, route_from_csr
+from dolfinx_sph.parallel.ghosts import send_to_boxes
 from dolfinx_sph.sph import SUPPORT, Sources, cross_pairs
 
 logger = logging.getLogger(__name__)
@@ -26,6 +33,11 @@ KAPPA = SUPPORT
 MODES = ("tied", "contact")
 #: Where the reactions on the virtual particles reach the mesh.
 TRANSFERS = ("surface", "volume")
+#: The density a virtual particle carries: its cell's, or that of the real particles
+#: around it (mass = that density x the sub-cell volume).
+VIRTUAL_DENSITIES = ("cell", "particles")
+#: The fields of a virtual particle that travel to other ranks.
+_SOURCE_FIELDS = ("x", "v", "m", "rho", "h", "c", "p", "S")
 
 
 def _check_transfer(transfer):
@@ -69,6 +81,10 @@ class MatchingDegreeCoupling:
             virtual particle itself (N^T f, exactly the power of the virtual particles,
             but the force is spread over a kernel depth of the FE: reflections of 5-15 %,
             docs/coupling.md).
+        virtual_density: "cell" (default): a virtual particle carries its cell's density
+            and mass; "particles": the mean density of the real particles around it, with
+            mass = that density x its sub-cell volume (needed when the particles are much
+            lighter than the solid: gases, detonation products).
 
     Raises:
         ValueError: on bad options or tags, or when particles start inside FE cells.
@@ -81,8 +97,14 @@ class MatchingDegreeCoupling:
     transfer = "surface"
 
     def __init__(self, solid, particles, facet_tags, tags, *, k=1.5, beta=1.0, mode="tied",
-                 friction=0.0, count_penetrations=False, transfer=None):
+                 friction=0.0, count_penetrations=False, transfer=None,
+                 virtual_density="cell"):
         _check_options(k, beta, mode, friction)
+        if virtual_density not in VIRTUAL_DENSITIES:
+            raise ValueError(f"virtual_density = {virtual_density!r} is not one of "
+                             f"{VIRTUAL_DENSITIES}: pass 'cell' (default) or 'particles' "
+                             "(for gases or detonation products against a dense solid)")
+        self.virtual_density = virtual_density
         if transfer is not None:
             _check_transfer(transfer)
             self.transfer = transfer
@@ -92,10 +114,14 @@ class MatchingDegreeCoupling:
         self.k, self.beta, self.mode = float(k), float(beta), mode
         self.count_penetrations = bool(count_penetrations)
         self.comm = solid.comm
-        if self.comm.size > 1:
-            raise NotImplementedError("the FE-SPH coupling runs on one rank only so far (the "
-                                      "virtual-particle exchange is not written): run coupled "
-                                      "scenes serially")
+        self._parallel = self.comm.size > 1
+        if self._parallel:
+            comm = getattr(particles, "comm", None)
+            if comm is None or comm.size != self.comm.size:
+                raise ValueError("the solid is distributed over "
+                                 f"{self.comm.size} ranks but the particles are not: wrap "
+                                 "them in dolfinx_sph.parallel.DistributedSPH on the "
+                                 "solid's communicator")
         self.surface = CouplingSurface(solid, facet_tags, tags)
         self.dim = solid.gdim
         if self._solver.ps.dim != self.dim:
@@ -106,7 +132,18 @@ class MatchingDegreeCoupling:
         self._vp_cell = np.zeros(0, dtype=np.int64)
         self._vp_v = np.zeros((0, self.dim))
         self._sources = None
+        # MPI: route of this step's copies and the copies this rank received
+        self._route = None
+        self._kinematic_route = None
+        self._kinematic_v = None
+        self._received = None
+        self._centre = None
         self._f_nodes = np.zeros_like(solid.x)
+        #: Pair work given to this rank's cells so far, J (per metre in 2-D).
+        self.absorbed_energy = 0.0
+        #: The part of it given in the last step, J (this rank's cells).
+        self.step_absorbed = 0.0
+        self._moved_force = None
         self.diagnostics = {}
         inside = self.penetrations()
         if inside:
@@ -160,6 +197,43 @@ class MatchingDegreeCoupling:
         Returns:
             :class:`~dolfinx_sph.sph.Sources`, or None when no facet is active.
         """
+        sources = self._make_owned()
+        if not self._parallel:
+            return self._particle_density(sources)
+        # the facet degrees are the same on every rank: so is whether any facet is active
+        self._route = self._received = None
+        if not len(self._active):
+            return None
+        self._received, self._route = self._send(sources)
+        return self._particle_density(self._received)
+
+    def _particle_density(self, sources):
+        """With ``virtual_density="particles"``: each virtual particle takes the mean
+        density of the real particles within its support, and mass = that density x its
+        sub-cell volume (in place, so that the moved copy of the step carries the same).
+
+        The SPH sums weight a neighbour by its mass (continuity sum m_j v_ij . grad W,
+        momentum m_j (P_i + P_j)): at a cell density 4 to 80 times the particles' (steel
+        against detonation products or a gas) the first particle layer feels the wall
+        that much too strongly and blows apart. This is the usual treatment of boundary
+        particles of another density (Adami, Hu & Adams, J. Comput. Phys. 231 (2012)
+        7057); the pair forces stay antisymmetric, so momentum stays exact.
+        """
+        if self.virtual_density == "cell" or sources is None or not len(sources):
+            return sources
+        ps = self._solver.ps
+        no = ps.n_owned
+        off, ind = cross_pairs(sources.x, sources.h, ps.x[:no], ps.h[:no])
+        rows = np.repeat(np.arange(len(sources)), np.diff(off))
+        count = np.bincount(rows, minlength=len(sources))
+        total = np.bincount(rows, weights=ps.rho[:no][ind], minlength=len(sources))
+        rho = np.where(count > 0, total / np.maximum(count, 1), sources.rho)
+        sources.m *= rho / sources.rho
+        sources.rho[:] = rho
+        return sources
+
+    def _make_owned(self):
+        """The virtual particles of this rank's cells (serial: all of them)."""
         solid = self.solid
         eps, h_mean, centre, size, radius, normal = self.facet_degrees()
         active = np.flatnonzero(eps > 0)
@@ -167,6 +241,7 @@ class MatchingDegreeCoupling:
         self._sources = None
         self._active = active
         self._facet_eps = eps
+        self._centre = centre
         if len(active) == 0:
             self._vp_cell = np.zeros(0, dtype=np.int64)
             self._vp_v = np.zeros((0, self.dim))
@@ -193,7 +268,8 @@ class MatchingDegreeCoupling:
             self._groups.append((selected, N, dN, start))
             cells.append(np.repeat(selected, N.shape[0]))
             start += count
-        cell = np.concatenate(cells)
+        # (MPI: a rank may own none of the cells reached)
+        cell = np.concatenate(cells) if cells else np.zeros(0, dtype=np.int64)
         self._vp_cell = cell
         self._vp_v = v
         st = solid.state
@@ -207,6 +283,23 @@ class MatchingDegreeCoupling:
         self._sources = Sources(x, v, solid.cell_mass[cell] * weight, st.rho[cell], h,
                                 st.c[cell], st.p[cell] + solid.q[cell], st.S[cell])
         return self._sources
+
+    def _send(self, sources):
+        """Copies of this rank's virtual particles to every rank whose particles they may
+        touch (collective): (received Sources, route).
+
+        A pair is within support when r < SUPPORT (h_i + h_s) / 2 (cross_pairs), so a rank is
+        reached when the bounding box of its particles is within SUPPORT (h_max + h_s) / 2.
+        The box holds the owned and the ghost particles: a ghost may migrate to the rank in
+        the drift, and the material pass evaluates its pairs at its force-pass position with
+        the copies of this route (:meth:`kinematic_sources`).
+        """
+        ps = self._solver.ps
+        (lo, hi), h = _boxes(self.comm, ps.x[:ps.n], float(ps.h[:ps.n].max(initial=0.0)))
+        fields = {name: getattr(sources, name) for name in _SOURCE_FIELDS}
+        received, route = send_to_boxes(self.comm, fields, 0.5 * SUPPORT * (sources.h + h.max()),
+                                        lo, hi, check=False)
+        return Sources(**received), route
 
     def kinematic_sources(self):
         """The step's virtual particles moved with the mesh: x_{n+1}, v_{n+1/2}.
@@ -223,7 +316,65 @@ class MatchingDegreeCoupling:
         for selected, N, dN, start in self._groups:
             kernels.virtual_kinematics(solid.x, solid.v, solid.cells, selected, N, dN,
                                        self.surface.simplex, x, v, no_weight, start)
-        return Sources(x, v, s.m, s.rho, s.h, s.c, s.p, s.S)
+        moved = Sources(x, v, s.m, s.rho, s.h, s.c, s.p, s.S, want_energy=True)
+        if not self._parallel:
+            moved.previous = s  # the very set of the force pass: exact pair work
+            return moved
+        # the same copies as in the force pass, along its route: the material pass pairs
+        # them with that pass's copies (``previous``) and evaluates the pairs at the force
+        # pass's positions, which the route was made for (also for particles that migrate
+        # in the drift: the route reaches every rank's owned and ghost particles), so the
+        # pair work is exact, as serially
+        self._kinematic_v = v
+        self._kinematic_route = self._route
+        got = forward(self._route, {"x": x, "v": v}, ["x", "v"])
+        r = self._received
+        received = Sources(got["x"], got["v"], r.m, r.rho, r.h, r.c, r.p, r.S,
+                           want_energy=True)
+        received.previous = r
+        return received
+
+    def absorb_energy(self, sources):
+        """Give the cells the virtual particles' half of the step's pair work.
+
+        The pair equations give each real particle its half of a pair's work; the other
+        half (``sources.energy``, J/kg, filled by the SPH material update) is what a real
+        particle in the virtual particle's place would have taken: the compression and
+        viscous heating of the body it stands for. It goes into the internal energy of
+        the virtual particle's cell, and the coupled energy balance closes
+        (docs/coupling.md, "Energy").
+
+        Args:
+            sources: The :meth:`kinematic_sources` of this step, after the SPH update.
+        """
+        energy = sources.m * sources.energy
+        solid = self.solid
+        v_moved, v_nodes = sources.v, solid.v
+        if self._parallel:
+            # per copy -> per virtual particle of this rank; transfer points on facets of
+            # any rank: the facet nodes' velocities gathered (collective, every rank)
+            energy = return_to_owner(self._kinematic_route, {"E": energy})["E"]
+            v_moved = self._kinematic_v
+            if self._moved_force is not None:
+                v_nodes = self.surface.facet_coordinates(solid.v).reshape(-1, self.dim)
+        self.step_absorbed = 0.0
+        if not len(self._vp_cell):
+            self._moved_force = None
+            return
+        if self._moved_force is not None:
+            # the surface transfer applies a reaction at the facet point instead of the
+            # virtual particle: the power difference F . (vbar_vp - vbar_facet point) over
+            # the kick is what the particles gave and the nodes did not get
+            force, weight, node, slip_old = self._moved_force
+            slip_new = v_moved - np.einsum("ia,iad->id", weight, v_nodes[node])
+            energy = energy + solid._dt_kick * np.einsum(
+                "id,id->i", force, 0.5 * (slip_old + slip_new))
+            self._moved_force = None
+        n = solid.num_cells
+        deposit = np.bincount(self._vp_cell, weights=energy, minlength=n)[:n]
+        solid.state.e[:n] += deposit / solid.cell_mass[:n]
+        self.step_absorbed = float(deposit.sum())
+        self.absorbed_energy += self.step_absorbed
 
     def tensile(self, force):
         """Virtual particles that the particles pull towards them (contact mode drops them).
@@ -236,10 +387,30 @@ class MatchingDegreeCoupling:
         """
         if self.mode != "contact" or self._sources is None:
             return None
-        return _pulled_out(self._sources.x, force, self.solid, self)
+        if not self._parallel:
+            return _pulled_out(self._sources.x, force, self.solid, self)
+        # the decision is the owner's, on the reaction summed over all copies; every copy
+        # of a virtual particle gets it
+        total = self._collect(force)
+        pulled = _pulled_out(self._sources.x, total, self.solid, self).astype(np.uint8)
+        return forward(self._route, {"pulled": pulled}, ["pulled"])["pulled"].astype(bool)
 
     def keep_only(self, mask):
-        """Drop the virtual particles outside mask for this step; returns the new Sources."""
+        """Drop the virtual particles outside mask for this step; returns the new Sources.
+
+        Under MPI, mask is over the copies this rank received (as :meth:`tensile` returns);
+        a virtual particle is dropped when any of its copies is, and the rest is sent anew
+        (collective).
+        """
+        if self._parallel:
+            drop = return_to_owner(self._route, {"drop": (~mask).astype(np.int64)})["drop"]
+            self._keep_owned(drop == 0)
+            self._received, self._route = self._send(self._sources)
+            return self._received
+        return self._keep_owned(mask)
+
+    def _keep_owned(self, mask):
+        """keep_only on this rank's own virtual particles."""
         groups = []
         for selected, N, dN, start in self._groups:
             ns = N.shape[0]
@@ -247,7 +418,8 @@ class MatchingDegreeCoupling:
             whole = mask[rows].all(axis=1)
             groups.append((selected[whole], N, dN, rows[whole].ravel()))
         # cells are kept or dropped whole so that the groups stay blocks of whole cells
-        keep = np.concatenate([g[3] for g in groups])
+        keep = (np.concatenate([g[3] for g in groups]) if groups
+                else np.zeros(0, dtype=np.int64))
         starts = np.cumsum([0] + [len(g[3]) for g in groups])[:-1]
         self._groups = [(sel, N, dN, int(st)) for (sel, N, dN, _), st in zip(groups, starts)]
         s = self._sources
@@ -267,24 +439,36 @@ class MatchingDegreeCoupling:
         f_nodes = self._f_nodes
         f_nodes[:] = 0.0
         n = len(self._vp_cell)
-        if n:
+        # MPI: every rank takes part while some facet is active (the same on all ranks),
+        # with the reactions on its copies summed at the owners
+        exchange = self._parallel and self._route is not None
+        if exchange:
+            force = self._collect(force)
+        if n or exchange:
             power = np.einsum("id,id->i", force, self._vp_v)
-            if self.transfer == "surface":
+            if self.transfer == "surface" and exchange:
+                power_transfer = self._facet_transfer_parallel(force, f_nodes)
+            elif self.transfer == "surface":
                 weight, node = self._transfer_points()
                 np.add.at(f_nodes, node.ravel(),
                           (weight[:, :, None] * force[:, None, :]).reshape(-1, self.dim))
                 v_transfer = np.einsum("ia,iad->id", weight, solid.v[node])
                 power_transfer = np.einsum("id,id->i", force, v_transfer)
+                self._moved_force = (force, weight, node, self._vp_v - v_transfer)
             else:
                 for selected, N, _, start in self._groups:
                     kernels.spread_forces(solid.cells, selected, N, force, start, f_nodes)
                 power_transfer = power
+            # (the first call switches the solid's external-force stage on, whose kick is
+            # collective: under MPI every rank makes it in the same step)
             solid.external_force()[:] += f_nodes
             local = np.array([power.sum(), np.abs(power).sum(), np.sum(f_nodes * solid.v),
                               power_transfer.sum(), *force.sum(axis=0), n])
         else:
             local = np.zeros(4 + self.dim + 1)
-        if self.comm.size > 1:
+        if self._parallel:
+            # f_nodes holds partial sums on ghost nodes, whose velocity is the owner's: the
+            # sum over all local nodes of all ranks counts every contribution once
             self.comm.Allreduce(MPI.IN_PLACE, local, op=MPI.SUM)
         eps = self._facet_eps[self._active]
         self.diagnostics = {
@@ -299,6 +483,42 @@ class MatchingDegreeCoupling:
         }
         if self.count_penetrations:
             self.diagnostics["penetrations"] = self.penetrations()
+
+    def _collect(self, force):
+        """Reactions on this rank's virtual particles, summed over their copies on all
+        ranks (collective); force: one row per received copy (None: none received)."""
+        if force is None:
+            force = np.zeros((self._route.n_recv, self.dim))
+        return return_to_owner(self._route, {"f": force})["f"]
+
+    def _facet_transfer_parallel(self, force, f_nodes):
+        """The surface transfer under MPI (collective): the transfer facet of a virtual
+        particle may be owned by another rank, so (facet, weights, force) go to the facet's
+        owner, which adds them to its local facet nodes.
+
+        Returns:
+            (n_received,) power of each received contribution at its transfer point.
+        """
+        surface = self.surface
+        coords = surface.facet_coordinates(self.solid.x)
+        num_facets, nfv, dim = coords.shape
+        slots = np.arange(num_facets * nfv, dtype=np.int64).reshape(num_facets, nfv)
+        n = len(self._vp_cell)
+        weight, slot = np.empty((n, nfv)), np.empty((n, nfv), dtype=np.int64)
+        kernels.facet_transfer(self._sources.x, coords.reshape(-1, dim), slots, self._centre,
+                               np.ascontiguousarray(self._active, dtype=np.int64), weight, slot)
+        # the slip of the virtual particles against their transfer points (absorb_energy)
+        v_facets = surface.facet_coordinates(self.solid.v).reshape(-1, dim)
+        self._moved_force = (force, weight, slot,
+                             self._vp_v - np.einsum("ia,iad->id", weight, v_facets[slot]))
+        rank, row = surface.owner(slot[:, 0] // nfv)
+        route = route_from_csr(self.comm, np.arange(n + 1), rank)
+        got = forward(route, {"row": row, "w": weight, "f": force}, ["row", "w", "f"])
+        node = surface.facet_nodes[got["row"]]
+        w, f = got["w"], got["f"]
+        np.add.at(f_nodes, node.ravel(), (w[:, :, None] * f[:, None, :]).reshape(-1, dim))
+        v_transfer = np.einsum("ia,iad->id", w, self.solid.v[node])
+        return np.einsum("id,id->i", f, v_transfer)
 
     def _transfer_points(self):
         """Facet-node weights and nodes of each virtual particle's transfer point (its
@@ -319,20 +539,65 @@ class MatchingDegreeCoupling:
 
 
 def _pulled_out(x, force, solid, coupling):
-    """Virtual particles whose reaction points out of the solid (towards the particles)."""
+    """Virtual particles of the cells that the particles pull out of the solid: the net
+    reaction on the cell's virtual particles points along the outward normal of the
+    coupling facet nearest to them.
+
+    The test is per cell, on the net force, because a cell is kept or dropped whole: a
+    single virtual particle with an outward reaction (the tangential flow at a corner of
+    the surface gives some) would drop a compressed cell and open a hole (measured: 2
+    particles inside a block's corner cells at 3 km/s with the per-particle test).
+    """
     centre, _, _, normal = coupling.surface.geometry(solid.x)
-    if len(centre) == 0:
+    if len(centre) == 0 or len(x) == 0:
         return np.zeros(len(x), dtype=bool)
-    # the outward normal of the nearest coupling facet
-    nearest = np.argmin(((x[:, None, :] - centre[None, :, :]) ** 2).sum(axis=2), axis=1)
-    return np.einsum("id,id->i", force, normal[nearest]) > 0.0
+    cells, vp_cell = np.unique(coupling._vp_cell, return_inverse=True)
+    count = np.bincount(vp_cell, minlength=len(cells))[:, None]
+    net = np.stack([np.bincount(vp_cell, weights=force[:, d], minlength=len(cells))
+                    for d in range(force.shape[1])], axis=1)
+    where = np.stack([np.bincount(vp_cell, weights=x[:, d], minlength=len(cells))
+                      for d in range(x.shape[1])], axis=1) / count
+    nearest = np.empty(len(cells), dtype=np.int64)
+    kernels.nearest_centre(np.ascontiguousarray(where), centre, nearest)
+    pulled = np.einsum("cd,cd->c", net, normal[nearest]) > 0.0
+    return pulled[vp_cell]
 
 
 def count_inside(solid, ps, simplices):
-    """Real (owned) particles inside (or on the boundary of) some owned FE cell, summed
-    over ranks (a round-off tolerance keeps points on the cells' inner diagonals inside)."""
+    """Real (owned) particles inside (or on the boundary of) some FE cell, summed over ranks
+    (a round-off tolerance keeps points on the cells' inner diagonals inside; collective).
+
+    Under MPI a particle may lie in a cell of another rank: each owned particle is sent to
+    the ranks whose owned cells' bounding box holds it, tested there against their owned
+    cells, and counted once by its owner if any rank found it inside.
+    """
     xp = ps.x[:ps.n_owned]
-    count = 0
+    comm = solid.comm
+    if comm.size == 1:
+        return int(_inside_owned_cells(solid, xp, simplices).sum())
+    dim = xp.shape[1]
+    (lo, hi), _ = _boxes(comm, solid.x[solid.cells].reshape(-1, dim), 0.0)
+    got, route = send_to_boxes(comm, {"x": np.ascontiguousarray(xp)}, 0.0, lo, hi, check=False)
+    inside = _inside_owned_cells(solid, got["x"], simplices).astype(np.int64)
+    found = return_to_owner(route, {"inside": inside})["inside"]
+    return comm.allreduce(int(np.count_nonzero(found)), op=MPI.SUM)
+
+
+def _boxes(comm, x, value):
+    """Bounding box of every rank's points (lo > hi where it has none) and a value of
+    every rank, in one Allgather: ((lo, hi) (comm.size, dim) each, (comm.size,) values)."""
+    dim = x.shape[1]
+    local = np.concatenate((x.min(axis=0, initial=np.inf), x.max(axis=0, initial=-np.inf),
+                            [value]))
+    every = np.empty((comm.size, 2 * dim + 1))
+    comm.Allgather(local, every)
+    return ((np.ascontiguousarray(every[:, :dim]), np.ascontiguousarray(every[:, dim:2 * dim])),
+            every[:, -1].copy())
+
+
+def _inside_owned_cells(solid, xp, simplices):
+    """(len(xp),) bool: the point lies inside (or on the boundary of) an owned cell."""
+    inside = np.zeros(len(xp), dtype=np.bool_)
     if len(xp) and solid.num_cells:
         xc = solid.x[solid.cells]
         lo, hi = xc.min(axis=(0, 1)), xc.max(axis=(0, 1))
@@ -340,13 +605,11 @@ def count_inside(solid, ps, simplices):
         if len(near):
             plo, phi = xp[near].min(axis=0), xp[near].max(axis=0)
             cand = np.flatnonzero(np.all((xc.max(axis=1) > plo) & (xc.min(axis=1) < phi), axis=1))
-            inside = np.zeros(len(near), dtype=np.bool_)
+            hit = np.zeros(len(near), dtype=np.bool_)
             kernels.points_inside_cells(np.ascontiguousarray(xp[near]), solid.x, solid.cells,
-                                        cand, simplices, -1e-12, inside)
-            count = int(inside.sum())
-    # a particle lies in one rank's cells only (owned cells partition the mesh), but ranks
-    # hold different particles: the sum over ranks counts each particle once
-    return solid.comm.allreduce(count, op=MPI.SUM)
+                                        cand, simplices, -1e-12, hit)
+            inside[near] = hit
+    return inside
 
 
 class PlainHybridCoupling(MatchingDegreeCoupling):

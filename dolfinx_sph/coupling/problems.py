@@ -29,15 +29,51 @@ RAMP, HOLD = 8.0, 6.0
 WALL_ROWS = 3
 
 
-def block_and_particles(*, size, n, ratio, speed, material, fe_speed=0.0, gap=0.5):
+def particle_solver(ps, table, *, comm=MPI.COMM_WORLD, distributed=None, **options):
+    """The particles' solver for a scene on ``comm``: a serial :class:`SPHSolver` on one
+    rank, a :class:`~dolfinx_sph.parallel.DistributedSPH` (which decomposes them) on more.
+
+    Args:
+        ps: ParticleSet of the whole scene, the same on every rank (rank 0's is used).
+        table: MaterialTable.
+        comm: MPI communicator.
+        distributed: force the choice (None: DistributedSPH when comm.size > 1; True on
+            one rank runs the distributed layer on a single rank).
+        **options: solver options.
+    """
+    if distributed is None:
+        distributed = comm.size > 1
+    if not distributed:
+        if comm.size > 1:
+            raise ValueError("a serial SPHSolver on several ranks: pass distributed=None "
+                             "or True")
+        return SPHSolver(ps, table, **options)
+    from dolfinx_sph.parallel.sph_step import DistributedSPH
+    if comm.rank != 0:
+        ps = ps.select(np.zeros(0, dtype=np.int64))
+    return DistributedSPH(comm, ps, table, **options)
+
+
+def solver_particles(particles):
+    """The rank's ParticleSet (owned then ghosts) of an SPHSolver or DistributedSPH."""
+    return getattr(particles, "solver", particles).ps
+
+
+def block_and_particles(*, size, n, ratio, speed, material, fe_speed=0.0, gap=0.5,
+                        comm=MPI.COMM_WORLD, distributed=None):
     """Square FE block [0, size]^2 (n x n quads; left face tag 1, right face tag 2) and a
     particle block to its right, spacing cell size / ratio, starting ``gap`` spacings from
     the right face and moving at -speed along x.
 
+    Args:
+        comm: communicator of the mesh and the particles; on more than one rank the
+            particles are a :class:`~dolfinx_sph.parallel.DistributedSPH`.
+        distributed: see :func:`particle_solver`.
+
     Returns:
-        (solid, SPHSolver, facet tags).
+        (solid, SPHSolver or DistributedSPH, facet tags).
     """
-    mesh = dolfinx.mesh.create_rectangle(MPI.COMM_WORLD, [[0, 0], [size, size]], [n, n],
+    mesh = dolfinx.mesh.create_rectangle(comm, [[0, 0], [size, size]], [n, n],
                                          dolfinx.mesh.CellType.quadrilateral)
     tags = tag_boundary_facets(mesh, {1: lambda x: np.isclose(x[0], 0.0),
                                       2: lambda x: np.isclose(x[0], size)})
@@ -46,7 +82,8 @@ def block_and_particles(*, size, n, ratio, speed, material, fe_speed=0.0, gap=0.
     dx = size / n / ratio
     ps = box([size + gap * dx, 0.0], [size + gap * dx + 0.6 * size, size], dx, material.rho0,
              velocity=[-speed, 0.0])
-    return solid, SPHSolver(ps, MaterialTable([material])), tags
+    return solid, particle_solver(ps, MaterialTable([material]), comm=comm,
+                                  distributed=distributed), tags
 
 
 def _pulse(t, ramp, hold):
@@ -124,12 +161,10 @@ def transmission_bar(ratio, *, side="fe", coupling="matching", dx=1.0e-3, speed=
     wall = np.zeros(0, dtype=np.int64)
     if use_sph:
         ps = box([x_sph[0], 0.0], [x_sph[1], width], dx, RHO, eta=eta)
-        if comm.rank != 0:
-            ps = ps.select(np.zeros(0, dtype=np.int64))
         if side == "sph" or coupling == "sph":
             fixed = ps.x[:, 0] < x_sph[0] + WALL_ROWS * dx
             ps.flags[fixed] = FLAG_FIXED
-        sph = SPHSolver(ps, table)
+        sph = particle_solver(ps, table, comm=comm)
     duration = width_pulse / C0
     drive = lambda t: speed * sign * _pulse(C0 * t, ramp_len, hold_len)  # noqa: E731
     if use_fe and (side == "fe" or coupling == "fe"):
@@ -143,12 +178,24 @@ def transmission_bar(ratio, *, side="fe", coupling="matching", dx=1.0e-3, speed=
     if dt is not None:
         stable = sim.stable_time_step
         sim.stable_time_step = lambda: min(float(dt), stable())  # noqa: E731
+
+    def wall_particles():
+        # looked up each time: DistributedSPH reorders and migrates the particles
+        p = solver_particles(sph)
+        return np.flatnonzero(p.flags[:p.n_owned] & FLAG_FIXED)
+
+    def drive_wall(t):
+        solver_particles(sph).v[wall_particles(), 0] = drive(t)
+        if hasattr(sph, "layer"):
+            sph.layer.update_ghosts(["v"])  # the ghosts of the wall move with it
+
     if coupling != "fe" and (side == "sph" or coupling == "sph"):
-        wall = np.flatnonzero(sph.ps.flags[:sph.ps.n_owned] & FLAG_FIXED)
-    wall_x0 = WALL_ROWS * dx if len(wall) else 0.0
+        wall = wall_particles()
+    has_wall = comm.allreduce(len(wall), op=MPI.SUM) > 0
+    wall_x0 = WALL_ROWS * dx if has_wall else 0.0
     x_inc = interface - sign * a if side == "fe" else interface - a
     x_tr = interface + a
-    launch = 0.0 if not len(wall) else wall_x0
+    launch = 0.0 if not has_wall else wall_x0
     t_end = (interface - launch + a + width_pulse) / C0 + 2 * coarse / C0
     history = {"t": [], "incident": [], "transmitted": []}
 
@@ -158,7 +205,7 @@ def transmission_bar(ratio, *, side="fe", coupling="matching", dx=1.0e-3, speed=
             near = np.abs(xc[:, 0] - xp) <= 0.5 * cell + 1e-12 * cell
             sig = solid.cauchy_stress()[near, 0, 0]
             return sig.sum(), len(sig)
-        p = sph.ps
+        p = solver_particles(sph)
         no = p.n_owned
         near = ((np.abs(p.x[:no, 0] - xp) < 0.5 * dx)
                 & (np.abs(p.x[:no, 1] - 0.5 * width) < 0.5 * width - 1.9 * dx))
@@ -166,16 +213,16 @@ def transmission_bar(ratio, *, side="fe", coupling="matching", dx=1.0e-3, speed=
         return sig.sum(), len(sig)
 
     def record(s):
-        if len(wall):
-            sph.ps.v[wall, 0] = drive(s.t + 0.5 * (s._dt_prev or 0.0))
+        if has_wall:
+            drive_wall(s.t + 0.5 * (s._dt_prev or 0.0))
         values = np.array([*probe(x_inc), *probe(x_tr)])
         comm.Allreduce(MPI.IN_PLACE, values, op=MPI.SUM)
         history["t"].append(s.t)
         history["incident"].append(values[0] / max(values[1], 1))
         history["transmitted"].append(values[2] / max(values[3], 1))
 
-    if len(wall) or (use_sph and not use_fe and side == "sph"):
-        sph.ps.v[wall, 0] = drive(0.0)
+    if has_wall or (use_sph and not use_fe and side == "sph"):
+        drive_wall(0.0)
     start = time.perf_counter()
     steps = sim.run(t_end, callback=record)
     wall_time = time.perf_counter() - start
@@ -210,8 +257,8 @@ def transmission_bar(ratio, *, side="fe", coupling="matching", dx=1.0e-3, speed=
             "wall_time": wall_time, "steps": steps, "history": (t, inc0, tr),
             "dt": sim.dt0, "measure": measure,
             "coupling_time": sim.timings["coupling"],
-            "particles": 0 if sph is None else sph.ps.n_owned,
-            "cells": 0 if solid is None else solid.num_cells}
+            "particles": 0 if sph is None else comm.allreduce(solver_particles(sph).n_owned),
+            "cells": 0 if solid is None else comm.allreduce(solid.num_cells)}
 
 
 def transmission(ratio, *, side="fe", **options):

@@ -65,7 +65,10 @@ class CouplingSurface:
         self.edges = kernels.FACET_EDGES[nfv]
         self.dim = solid.gdim
         self.num_local = len(facets)
-        self.num_global = self.comm.allreduce(self.num_local, op=MPI.SUM)
+        #: (comm.size + 1,) range of each rank's facets in the gathered (rank-order) numbering
+        self.offsets = np.concatenate(
+            ([0], np.cumsum(self.comm.allgather(self.num_local)))).astype(np.int64)
+        self.num_global = int(self.offsets[-1])
         self.simplex = is_simplex(solid.cell_name)
 
     def geometry(self, x):
@@ -89,3 +92,37 @@ class CouplingSurface:
         packed = np.vstack(self.comm.allgather(packed))
         return (packed[:, :dim].copy(), packed[:, dim].copy(), packed[:, dim + 1].copy(),
                 packed[:, dim + 2:].copy())
+
+    def owner(self, facet):
+        """Rank owning each facet of the gathered numbering, and its index there.
+
+        Args:
+            facet: (n,) int indices into the arrays of :meth:`geometry`.
+
+        Returns:
+            ((n,) int64 ranks, (n,) int64 rows of those ranks' :attr:`facet_nodes`).
+        """
+        facet = np.asarray(facet, dtype=np.int64)
+        rank = np.searchsorted(self.offsets, facet, side="right") - 1
+        return rank, facet - self.offsets[rank]
+
+    def facet_coordinates(self, x):
+        """Nodal vectors (coordinates, velocities) at the nodes of every coupling facet
+        (collective).
+
+        Args:
+            x: (num_nodes, gdim) nodal values (owned then ghost), e.g. current positions.
+
+        Returns:
+            (F, nfv, gdim) over the facets of all ranks, in the order of :meth:`geometry`.
+        """
+        local = np.ascontiguousarray(x[self.facet_nodes])
+        if self.comm.size == 1:
+            return local
+        nfv = self.facet_nodes.shape[1]
+        width = nfv * self.dim
+        counts = (np.diff(self.offsets) * width).tolist()
+        displs = (self.offsets[:-1] * width).tolist()
+        out = np.empty((self.num_global, nfv, self.dim))
+        self.comm.Allgatherv(local, [out, (counts, displs), MPI.DOUBLE])
+        return out

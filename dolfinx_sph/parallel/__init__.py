@@ -9,7 +9,7 @@ imported here, so the layer itself does not import the SPH solver).  See ``docs/
 from dolfinx_sph.parallel.distributed import DistributedParticles
 from dolfinx_sph.parallel.exchange import Route, return_to_owner, route_from_csr, send_to_ranks
 from dolfinx_sph.parallel.ghosts import (GhostPlan, attach_ghosts, ghost_exchange,
-                                         owned_bounding_boxes, update_ghosts)
+                                         owned_bounding_boxes, send_to_boxes, update_ghosts)
 from dolfinx_sph.parallel.migration import load_imbalance, migrate, needs_rebalance
 from dolfinx_sph.parallel.rcb import (RCBDecomposition, ranks_near_boxes, rcb_decompose,
                                       rcb_owner)
@@ -30,5 +30,6 @@ __all__ = [
     "rcb_owner",
     "return_to_owner",
     "route_from_csr",
+    "send_to_boxes",
     "send_to_ranks",
 ]

@@ -14,7 +14,7 @@ the ghosts to all fields, and :func:`update_ghosts` re-sends chosen fields along
 
 import numpy as np
 from dolfinx_sph.parallel._collective import check_layout, check_positions, ranks_where
-from dolfinx_sph.parallel.exchange import forward, forward_into, route_from_csr
+from dolfinx_sph.parallel.exchange import forward, forward_into, route_from_csr, send_to_ranks
 from dolfinx_sph.parallel.rcb import _per_point, ranks_near_boxes
 
 
@@ -67,6 +67,59 @@ def _gather_boxes(comm, lo, hi):
     boxes = np.empty((comm.size, 2 * dim))
     comm.Allgather(np.concatenate((lo, hi)), boxes)
     return np.ascontiguousarray(boxes[:, :dim]), np.ascontiguousarray(boxes[:, dim:])
+
+
+def send_to_boxes(comm, fields, radius, box_lo, box_hi, *, position="x", names=None,
+                  check=True):
+    """Send each local item to every rank whose box lies within ``radius`` of it (collective).
+
+    The rank itself is among the destinations when its own box is near; items near no box
+    are not sent.  The FE/SPH coupling hands its virtual particles on this way (boxes of the
+    owned particles, radius = the pair support), and :func:`return_to_owner` brings per-copy
+    results back along the returned route.
+
+    Args:
+        comm: MPI communicator.
+        fields: dict name -> array with first axis = local item; ``fields[position]`` is
+            the (N, dim) position of each item.
+        radius: scalar or (N,) reach of each item.
+        box_lo, box_hi: (comm.size, dim) box corners of every rank (e.g. from
+            :func:`owned_bounding_boxes`; an empty box, lo > hi, is never reached).
+        position: name of the position field.
+        names: fields to send (default: all).
+        check: validate the radius and the fields' layout across ranks first (3
+            collectives more); per-step traffic whose layout is fixed by the caller passes
+            False: then it is one route (``Alltoall``) and one ``Alltoallv``.
+
+    Returns:
+        ``(received, route)`` as :func:`~dolfinx_sph.parallel.exchange.send_to_ranks`.
+
+    Raises:
+        ValueError: on every rank, when a radius is negative, not finite or of the wrong
+            length somewhere.
+    """
+    x = np.ascontiguousarray(fields[position], dtype=np.float64)
+    if check:
+        malformed = None
+        try:
+            r = _per_point(radius, len(x))
+        except ValueError as err:
+            malformed, r = f"send_to_boxes: {err}", np.zeros(len(x))
+        if malformed is None and not (np.isfinite(r).all() and (r >= 0).all()):
+            malformed = "send_to_boxes: radius must be finite and non-negative"
+        bad = ranks_where(comm, malformed is not None)
+        if bad:
+            raise ValueError(malformed or f"send_to_boxes: bad radius on rank(s) {bad}")
+    else:
+        r = _per_point(radius, len(x))
+    lo = np.ascontiguousarray(box_lo, dtype=np.float64)
+    hi = np.ascontiguousarray(box_hi, dtype=np.float64)
+    offsets, ranks = ranks_near_boxes(lo, hi, x, r, np.full(len(x), -1, dtype=np.int64))
+    if check:
+        return send_to_ranks(comm, ranks, fields, offsets=offsets, names=names)
+    names = sorted(fields) if names is None else list(names)
+    route = route_from_csr(comm, offsets, ranks)
+    return forward(route, fields, names), route
 
 
 def ghost_exchange(comm, fields, radius, *, n_owned=None, position="x"):

@@ -90,6 +90,9 @@ class Sources:
                   else np.ascontiguousarray(S, dtype=np.float64).reshape(n, 3, 3))
         self.e = np.zeros(n)  # conductivity is not applied to source pairs
         self.energy = np.zeros(n) if want_energy else None
+        #: The Sources of the last force pass that these are the moved copy of (same
+        #: sources, same order), or None: with it the pair work is exact.
+        self.previous = None
         if n and ((self.m <= 0).any() or (self.rho <= 0).any() or (self.h <= 0).any()):
             raise ValueError("Sources: every source needs m > 0, rho > 0 and h > 0")
 
@@ -157,6 +160,7 @@ class SPHSolver:
         self.n_steps = 0
         self.last_permutation = None
         self._x_old = None
+        self._force_sources = None
         self._v_old = None
         self._gid_old = None
         self._images_old = None
@@ -270,6 +274,7 @@ class SPHSolver:
                    self.alpha, self.beta, use_R, nexp, inv_wdp, self.xsph, self.alpha_u,
                    self.acc, self._de, self._xsph, False, False)
         reaction = None
+        self._force_sources = sources
         if sources is not None and len(sources):
             reaction = self._source_forces(sources, use_R, eps, nexp, inv_wdp)
         if self.symmetry:
@@ -359,6 +364,13 @@ class SPHSolver:
         dt_kick = dt if dt_kick is None else float(dt_kick)
         free = (ps.flags[:no] & FLAG_FIXED) == 0
         ps.v[:no][free] += dt_kick * self.acc[free]
+        if self._v_old is not None and self._v_old.shape[0] >= no:
+            # kinetic energy at the force pass's time, with the mid-velocity (the FE's
+            # estimate): what a coupled energy account adds to the FE's at t_n
+            vm = 0.5 * (ps.v[:no] + self._v_old[:no])
+            self._kinetic_at_force = 0.5 * float(np.sum(ps.m[:no] * np.sum(vm * vm, axis=1)))
+        else:
+            self._kinetic_at_force = None
         if self.xsph > 0.0:
             ps.x[:no] += dt * (ps.v[:no] + np.where(free[:, None], self._xsph, 0.0))
         else:
@@ -405,28 +417,36 @@ class SPHSolver:
     def _source_material_pass(self, s, inv_wdp):
         """Pair work and kinematic rates of the owned particles with the sources.
 
-        Evaluated at the current positions with the sources' state passed here for both
-        halves of their pair work (their state at the force pass is not known to the
-        solver), so the work of source pairs is second order, not exact.
+        When ``s.previous`` is the set of the last force pass (the same sources, moved),
+        the pairs are evaluated at the force pass's positions with its velocities as the
+        old ones: the work is then the exact counterpart of the force pass, as for the
+        particle pairs. Otherwise (sources not paired, e.g. re-sent under MPI) it is
+        evaluated at the current positions with the current source velocities for both
+        halves: second order, not exact.
         """
         ps = self.ps
         dim = ps.dim
         no = ps.n_owned
-        use_R, _, nexp = self._art_stress_options()
-        off, ind = cross_pairs(ps.x[:no], ps.h[:no], s.x[:, :dim], s.h)
+        use_R, eps, nexp = self._art_stress_options()
+        old = getattr(s, "previous", None)
+        if old is not None and old is self._force_sources and len(old) == len(s):
+            x_p, xs, vs_old = self._x_old, old.x, old.v
+        else:
+            x_p, xs, vs_old = ps.x, s.x, s.v
+        off, ind = cross_pairs(x_p[:no], ps.h[:no], xs[:, :dim], s.h)
         material_pass(self.kernel, dim, no, off, ind,
-                      ps.x, ps.v, ps.h, self._v_old, ps.rho, ps.c, self._P, self._R, ps.p,
-                      s.x, s.v, s.m, s.rho, s.h, s.v, s.c,
+                      x_p, ps.v, ps.h, self._v_old, ps.rho, ps.c, self._P, self._R, ps.p,
+                      xs, s.v, s.m, s.rho, s.h, vs_old, s.c,
                       True, self.has_strength, self.alpha, self.beta, use_R, nexp, inv_wdp,
                       self._work, self._work_dev, self._L, self._drho, True)
         if s.energy is not None:
             # the same pairs seen from the sources (their stress, the particles' motion)
-            Ps, Rs = self._source_arrays(s, use_R, self._art_stress_options()[1])
-            off, ind = cross_pairs(s.x[:, :dim], s.h, ps.x[:no], ps.h[:no])
+            Ps, Rs = self._source_arrays(s, use_R, eps)
+            off, ind = cross_pairs(xs[:, :dim], s.h, x_p[:no], ps.h[:no])
             ns = len(s)
             material_pass(self.kernel, dim, ns, off, ind,
-                          s.x, s.v, s.h, s.v, s.rho, s.c, Ps, Rs, s.p,
-                          ps.x, ps.v, ps.m, ps.rho, ps.h, self._v_old, ps.c,
+                          xs, s.v, s.h, vs_old, s.rho, s.c, Ps, Rs, s.p,
+                          x_p, ps.v, ps.m, ps.rho, ps.h, self._v_old, ps.c,
                           True, False, self.alpha, self.beta, use_R, nexp, inv_wdp,
                           s.energy, np.zeros(ns), np.zeros((ns, 3, 3)), np.zeros(ns), False)
             s.energy *= self._dt_kick  # over the same interval as the particles' e
@@ -517,6 +537,9 @@ class SPHSolver:
         update_points(self.table.params, self.table.kinds, ps.mat[:no], self._L, dt,
                       *ps.material_arrays(no))
         e[:] = e_new
+        # internal energy at the force pass's time: half of this kick's work is after it
+        self._internal_at_force = float(np.sum(ps.m[:no] * (e_new - 0.5 * self._dt_kick
+                                                             * self._work)))
         self.n_steps += 1
         self.timings["material"] += time.perf_counter() - t0
 
@@ -573,6 +596,21 @@ class SPHSolver:
         """Sum of m e over owned particles, J."""
         ps = self.ps
         return float(np.sum(ps.m[: ps.n_owned] * ps.e[: ps.n_owned]))
+
+    def energies_at_force_pass(self):
+        """(kinetic, internal) energy at the time of the last force pass, J (owned).
+
+        The state after a step pairs v_{n+1/2} with the energy after the kick (the pair
+        work conserves their sum exactly); an FE solid's account is at t_n. A coupled
+        account adds these, the leapfrog estimates at t_n (mid-velocity, and half of the
+        kick's work taken back), so both parts are counted at the same instant. Before the
+        first step (or when the particles were replaced) the current values.
+        """
+        kinetic = getattr(self, "_kinetic_at_force", None)
+        internal = getattr(self, "_internal_at_force", None)
+        if kinetic is None or internal is None or self.n_steps == 0:
+            return self.kinetic_energy(), self.internal_energy()
+        return kinetic, internal
 
     def momentum(self):
         """Total linear momentum of the owned particles, (dim,) kg m/s."""

@@ -1,0 +1,38 @@
+"""The detonation-cylinder demo runs end to end (--quick) and shows its physics."""
+
+import importlib.util
+import os
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+
+DEMOS = os.path.join(os.path.dirname(__file__), os.pardir, "demos")
+
+
+def load_demo(name):
+    spec = importlib.util.spec_from_file_location(name, os.path.join(DEMOS, f"{name}.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="the FE-SPH coupling is serial so far")
+def test_detonation_cylinder_quick(tmp_path):
+    """No NaN, no particle through the shell, the fronts meet at L / (2 D) within the time
+    the front needs for three particle spacings (the pressure front trails the lighting
+    front by the burn ramp), the wall at the collision plane moves out faster than at the
+    quarter plane, and the energy account closes within 5 %."""
+    demo = load_demo("detonation_cylinder")
+    figures = demo.main(["--quick", "--output", str(tmp_path)])
+    assert figures["finite"]
+    assert figures["crossings"] == 0 and figures["inside_cells_max"] == 0
+    lag = 3.0 * figures["dx"] / 9110.0  # HMX proxy's D
+    assert abs(figures["t_collision"] - figures["t_collision_expected"]) < lag
+    assert figures["v_mid"] > figures["v_quarter"] > 0.0
+    assert figures["x_mid"] > figures["x_quarter"] > demo.RADIUS + demo.WALL
+    assert abs(figures["energy_error"]) < 0.05
+    written = set(os.listdir(tmp_path))
+    assert {"history.csv", "summary.md", "cut_05us.png", "wall_radius.png",
+            "collision.png", "shell.xdmf", "particles.pvd"} <= written
+    assert np.isfinite(figures["wall_time"])
