@@ -182,12 +182,12 @@ def run_cell(sweep, value, *, quick):
     row["bound"] = bound
     simplices = CELL_SIMPLICES[sim.solid.cell_name]
     total0 = sim.energy()["total"]
-    worst = {"energy": 0.0, "inside": 0, "dt_min": np.inf, "t_prev": 0.0}
+    worst = {"energy": 0.0, "inside": 0, "dt": [], "t_prev": 0.0}
 
     def probe(s):
         worst["energy"] = max(worst["energy"], abs(s.energy()["total"] - total0) / reference)
         worst["inside"] = max(worst["inside"], count_inside(s.solid, s.particles.ps, simplices))
-        worst["dt_min"] = min(worst["dt_min"], s.t - worst["t_prev"])
+        worst["dt"].append(s.t - worst["t_prev"])
         worst["t_prev"] = s.t
 
     try:
@@ -199,8 +199,11 @@ def run_cell(sweep, value, *, quick):
     ps = sim.particles.ps
     rho0 = sim.particles.table.materials[0].rho0
     row["min_density_ratio"] = float(ps.rho[:ps.n_owned].min() / rho0)
+    row["failed_particles"] = int(np.count_nonzero(ps.damage[:ps.n_owned] >= 1.0))
     row.update(energy_error=worst["energy"], penetrations=worst["inside"],
-               min_dt_ratio=worst["dt_min"] / sim.dt0 if sim.dt0 else None,
+               # (the last step is cut to land on t_end: it does not count)
+               min_dt_ratio=min(worst["dt"][:-1], default=np.nan) / sim.dt0
+               if sim.dt0 else None,
                steps=sim.step_count, wall_time=time.perf_counter() - start)
     if row["expected_stop"]:
         # a clean stop: one line that names the cause
@@ -220,8 +223,8 @@ def write_report(rows, folder, *, quick, wall):
     """Markdown table, CSV and heat map of the matrix."""
     os.makedirs(folder, exist_ok=True)
     columns = ["sweep", "value", "passed", "completed", "nan", "energy_error", "bound",
-               "penetrations", "min_dt_ratio", "min_density_ratio", "steps", "wall_time",
-               "stopped"]
+               "penetrations", "min_dt_ratio", "min_density_ratio", "failed_particles", "steps",
+               "wall_time", "stopped"]
     with open(os.path.join(folder, "stability.csv"), "w") as out:
         out.write(",".join(columns) + "\n")
         for r in rows:
@@ -232,8 +235,9 @@ def write_report(rows, folder, *, quick, wall):
              "no penetration, energy error under the bound (1 % elastic, 5 % inelastic), or "
              "the expected one-line stop before the first step.", "",
              "| sweep | value | pass | completed | energy error | penetrations | "
-             "min dt / dt0 | min rho / rho0 | steps | wall (s) | stop message |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "min dt / dt0 | min rho / rho0 | failed particles | steps | wall (s) | "
+             "stop message |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         err = f"{100 * r['energy_error']:.2f} % (< {100 * r['bound']:g} %)" \
             if r.get("energy_error") is not None else "-"
@@ -243,7 +247,8 @@ def write_report(rows, folder, *, quick, wall):
         lines.append(f"| {r['sweep']} | {_label(r['value'])} | "
                      f"{'yes' if r['passed'] else '**no**'} | "
                      f"{'yes' if r['completed'] else 'no'} | {err} | {r['penetrations']} | "
-                     f"{dt} | {rho} | {r['steps']} | {r['wall_time']:.1f} | "
+                     f"{dt} | {rho} | {r.get('failed_particles', '-')} | {r['steps']} | "
+                     f"{r['wall_time']:.1f} | "
                      f"{r['stopped'] or ''} |")
     lines += ["", "![stability matrix](stability.png)", ""]
     with open(os.path.join(folder, "stability.md"), "w") as out:
