@@ -1,4 +1,4 @@
-"""Explosive detonated at both ends inside a steel shell: 2-D plane-strain axial section.
+"""Explosive detonated at both ends inside a steel shell: 2-D axial section or 3-D cylinder.
 
 The axial section of a cylinder test (verification.md section 5 and 7): a charge of HMX
 particles (the proxy for JO-9159) between two FE steel walls (304 stainless, the proxy for
@@ -6,7 +6,9 @@ HR2), detonated on the axis at the top and at the bottom. The two detonation wav
 mid-length and drive the walls outward; near the collision plane they are pushed harder
 than at a quarter of the length. Plane strain makes the section a slab charge between two
 plates (no hoop stress): the Gurney estimate is the symmetric sandwich's
-``V = sqrt(2E) (M/C + 1/3)^(-1/2)`` (M one plate, C the charge, per unit area).
+``V = sqrt(2E) (M/C + 1/3)^(-1/2)`` (M one plate, C the charge, per unit area). With
+``--dim 3`` the scene is the full cylinder (an FE tube around a particle cylinder) and the
+estimate the cylinder's ``V = sqrt(2E) (M/C + 1/2)^(-1/2)`` per unit length.
 
 Geometry (usual cylinder-test proportions, chosen here since the source gives none):
 charge diameter 20 mm, length 60 mm (3 diameters), wall 2 mm, walls as long as the charge.
@@ -22,6 +24,7 @@ shell.xdmf (mesh fields) and particles.pvd (ParaView), summary.md.
 Run:
     /usr/bin/python3 demos/detonation_cylinder.py --quick
     /usr/bin/python3 demos/detonation_cylinder.py --resolution 40 --output out/det
+    /usr/bin/python3 demos/detonation_cylinder.py --dim 3 --quick --output out/det3
 """
 
 import argparse
@@ -36,10 +39,10 @@ from mpi4py import MPI
 from dolfinx_sph import ExplicitSolid, Simulation, tag_boundary_facets
 from dolfinx_sph.coupling import MatchingDegreeCoupling
 from dolfinx_sph.detonation import InitiationPoint, ProgrammedBurn
-from dolfinx_sph.fe.shapes import box_geometry, from_pieces
+from dolfinx_sph.fe.shapes import box_geometry, from_pieces, tube
 from dolfinx_sph.io import ParticleOutput, XDMFOutput
 from dolfinx_sph.materials import MaterialTable, hmx_jo9159_proxy, stainless_304_hr2_proxy
-from dolfinx_sph.sph import SPHSolver, box
+from dolfinx_sph.sph import SPHSolver, box, cylinder
 
 #: Charge radius, length and wall thickness, m.
 RADIUS, LENGTH, WALL = 0.010, 0.060, 0.002
@@ -49,12 +52,14 @@ GURNEY_HMX = 2970.0
 CUTS = (5e-6, 10e-6, 17e-6)
 #: End time of --quick, s.
 QUICK_END = 8e-6
+#: Particles across the charge in --quick runs, by dimension.
+QUICK_ACROSS = {2: 20, 3: 10}
 
 
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--dim", type=int, choices=(2,), default=2,
-                        help="2: plane-strain axial section (3-D not available yet)")
+    parser.add_argument("--dim", type=int, choices=(2, 3), default=2,
+                        help="2: plane-strain axial section; 3: the full cylinder")
     parser.add_argument("--resolution", type=int, default=40,
                         help="particles across the charge diameter")
     parser.add_argument("--t-end", type=float, default=17e-6, help="end time, s")
@@ -64,23 +69,33 @@ def parse_args(argv=None):
     return parser.parse_args(argv)
 
 
-def build(n_across):
-    """Mesh (two walls), particles, burn, coupling and the Simulation."""
+def build(n_across, dim):
+    """Mesh (two walls in 2-D, a tube in 3-D), particles, burn, coupling, Simulation."""
     dx = 2.0 * RADIUS / n_across
     cell = 2.0 * dx  # FE cell size along the walls (L/dx = 2)
     n_axial = int(round(LENGTH / cell))
     n_thick = max(2, int(round(WALL / cell)))
-    pieces = [box_geometry([RADIUS, 0.0], [RADIUS + WALL, LENGTH], [n_thick, n_axial]),
-              box_geometry([-RADIUS - WALL, 0.0], [-RADIUS, LENGTH], [n_thick, n_axial])]
-    mesh = from_pieces(MPI.COMM_SELF, pieces)
+    steel, hmx = stainless_304_hr2_proxy(), hmx_jo9159_proxy()
+    if dim == 2:
+        pieces = [box_geometry([RADIUS, 0.0], [RADIUS + WALL, LENGTH], [n_thick, n_axial]),
+                  box_geometry([-RADIUS - WALL, 0.0], [-RADIUS, LENGTH], [n_thick, n_axial])]
+        mesh = from_pieces(MPI.COMM_SELF, pieces)
+        ps = box([-RADIUS, 0.0], [RADIUS, LENGTH], dx, hmx.rho0, e0=hmx.e_initial)
+    else:
+        n_around = 4 * int(np.ceil(2.0 * np.pi * RADIUS / cell / 4))  # nodes on y = 0
+        mesh = tube(MPI.COMM_SELF, RADIUS, RADIUS + WALL, LENGTH, n_thick, n_around, n_axial)
+        # the inner surface is a polygon inscribed in the circle: the charge stays half a
+        # spacing inside its flat facets
+        r_charge = RADIUS * np.cos(np.pi / n_around) - 0.5 * dx
+        ps = cylinder([0.0, 0.0, 0.5 * LENGTH], r_charge, LENGTH, dx, hmx.rho0,
+                      e0=hmx.e_initial)
     # every wall face couples: products also flow round the wall ends
     tags = tag_boundary_facets(mesh, {1: lambda x: np.full(x.shape[1], True)})
-    steel, hmx = stainless_304_hr2_proxy(), hmx_jo9159_proxy()
     solid = ExplicitSolid(mesh, steel)
     table = MaterialTable([hmx])
-    ps = box([-RADIUS, 0.0], [RADIUS, LENGTH], dx, hmx.rho0, e0=hmx.e_initial)
-    burn = ProgrammedBurn(ps, table, initiations=[InitiationPoint([0.0, 0.0]),
-                                                  InitiationPoint([0.0, LENGTH])])
+    ends = [np.zeros(dim), np.zeros(dim)]
+    ends[1][dim - 1] = LENGTH
+    burn = ProgrammedBurn(ps, table, initiations=[InitiationPoint(e) for e in ends])
     sph = SPHSolver(ps, table, burn=burn, evolve_h=True)
     coupling = MatchingDegreeCoupling(solid, sph, tags, 1, transfer="volume",
                                       virtual_density="particles")
@@ -88,26 +103,42 @@ def build(n_across):
     return sim, solid, sph, coupling, dx, steel, hmx
 
 
-def outer_nodes(solid, y):
-    """Outer-surface node of each wall nearest to height y (reference configuration)."""
+def radial(x):
+    """Distance from the charge's axis (|x| in the 2-D section, the x-y radius in 3-D)."""
+    return np.abs(x[:, 0]) if x.shape[1] == 2 else np.hypot(x[:, 0], x[:, 1])
+
+
+def radial_velocity(x, v):
+    """Outward radial velocity."""
+    r = np.maximum(radial(x), 1e-30)
+    return (x[:, 0] * v[:, 0] + (x[:, 1] * v[:, 1] if x.shape[1] == 3 else 0.0)) / r
+
+
+def _sides(x):
+    """The walls as groups of points: the two walls of the 2-D section, the one tube."""
+    if x.shape[1] == 2:
+        return [x[:, 0] > 0.0, x[:, 0] < 0.0]
+    return [np.ones(len(x), dtype=bool)]
+
+
+def outer_nodes(solid, height):
+    """Outer-surface nodes of the wall(s) in the axial layer nearest to ``height``."""
     X = solid.X0
-    out = []
-    for side in (1.0, -1.0):
-        on = np.flatnonzero(np.isclose(side * X[:, 0], RADIUS + WALL))
-        out.append(on[np.argmin(np.abs(X[on, 1] - y))])
-    return np.array(out)
+    axial = X[:, -1]
+    on = np.flatnonzero(np.isclose(radial(X), RADIUS + WALL))
+    layer = np.abs(axial[on] - height)
+    return on[layer <= layer.min() + 1e-9 * LENGTH]
 
 
-def wall_surface(solid, face):
-    """Current x of each wall's ``face`` ("inner" or "outer") as (heights, |x|) per wall."""
+def inner_profile(solid, side):
+    """Current (axial positions, radius) of one wall's inner surface, per axial layer."""
     X, cur = solid.X0, solid.x
-    offset = RADIUS if face == "inner" else RADIUS + WALL
-    out = []
-    for side in (1.0, -1.0):
-        on = np.flatnonzero(np.isclose(side * X[:, 0], offset))
-        on = on[np.argsort(X[on, 1])]
-        out.append((side, cur[on, 1], side * cur[on, 0]))
-    return out
+    on = np.flatnonzero(np.isclose(radial(X), RADIUS) & _sides(X)[side])
+    layers, index = np.unique(np.round(X[on, -1] / LENGTH, 9), return_inverse=True)
+    count = np.bincount(index)
+    z = np.bincount(index, weights=cur[on, -1]) / count
+    r = np.bincount(index, weights=radial(cur[on])) / count
+    return z, r
 
 
 def crossed_walls(solid, ps, vented):
@@ -117,45 +148,63 @@ def crossed_walls(solid, ps, vented):
     n = ps.n_owned
     x, gid = ps.x[:n], ps.gid[:n]
     count = 0
-    for side, ys, xs in wall_surface(solid, "inner"):
-        beside = (x[:, 1] > ys.min()) & (x[:, 1] < ys.max())
-        vented[gid[~beside & (side * x[:, 0] > 0.0)]] = True
-        beyond = beside & (side * x[:, 0] > np.interp(x[:, 1], ys, xs))
+    for side, mine in enumerate(_sides(x)):
+        zs, rs = inner_profile(solid, side)
+        beside = (x[:, -1] > zs.min()) & (x[:, -1] < zs.max())
+        vented[gid[~beside & mine]] = True
+        beyond = mine & beside & (radial(x) > np.interp(x[:, -1], zs, rs))
         count += int(np.sum(beyond & ~vented[gid]))
     return count
 
 
 def fronts(ps, dx, p_cut):
-    """Detonation fronts on the axis (bottom wave's top, top wave's bottom) and the height
-    of the largest pressure there."""
+    """Detonation fronts on the axis (bottom wave's top, top wave's bottom) and the axial
+    position of the largest pressure there."""
     n = ps.n_owned
-    axis = np.abs(ps.x[:n, 0]) < 2.0 * dx
-    y, p = ps.x[:n, 1][axis], ps.p[:n][axis]
+    axis = radial(ps.x[:n]) < 2.0 * dx
+    y, p = ps.x[:n, -1][axis], ps.p[:n][axis]
     hot = p > p_cut
     low = y[hot & (y < 0.5 * LENGTH)]
     high = y[hot & (y >= 0.5 * LENGTH)]
     return (float(low.max()) if low.size else np.nan,
-            float(high.min()) if high.size else np.nan, float(y[np.argmax(p)]))
+            float(high.min()) if high.size else np.nan,
+            float(y[np.argmax(p)]) if y.size else np.nan)
 
 
-def plot_cut(path, solid, ps, t):
+def plot_cut(path, solid, ps, t, dx):
+    """Mesh and particles in the plane of the section (3-D: the cut y = 0)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.collections import PolyCollection
     fig, ax = plt.subplots(figsize=(5, 7))
-    polys = solid.x[solid.cells[:, [0, 1, 3, 2]]] * 1e3
-    ax.add_collection(PolyCollection(polys, facecolor="lightsteelblue", edgecolor="k",
+    x, cells = solid.x, solid.cells
+    if x.shape[1] == 2:
+        polys = x[cells[:, [0, 1, 3, 2]]]
+        n = ps.n_owned
+        pts, keep = ps.x[:n], np.ones(n, dtype=bool)
+    else:
+        # the cell faces lying on the reference plane y = 0, drawn in (x, z)
+        on = np.abs(solid.X0[:, 1]) < 1e-9 * LENGTH
+        faces = [c[on[c]] for c in cells if on[c].sum() == 4]
+        polys = []
+        for f in faces:
+            p = x[f][:, [0, 2]]
+            order = np.argsort(np.arctan2(*(p - p.mean(axis=0)).T[::-1]))
+            polys.append(p[order])
+        polys = np.array(polys).reshape(-1, 4, 2)
+        n = ps.n_owned
+        pts, keep = ps.x[:n][:, [0, 2]], np.abs(ps.x[:n, 1]) < 0.5 * dx
+    ax.add_collection(PolyCollection(polys * 1e3, facecolor="lightsteelblue", edgecolor="k",
                                      linewidth=0.3))
-    n = ps.n_owned
-    sc = ax.scatter(ps.x[:n, 0] * 1e3, ps.x[:n, 1] * 1e3, c=ps.p[:n] / 1e9, s=2,
+    sc = ax.scatter(pts[keep, 0] * 1e3, pts[keep, 1] * 1e3, c=ps.p[:n][keep] / 1e9, s=2,
                     cmap="inferno", vmin=0.0)
     fig.colorbar(sc, ax=ax, label="pressure, GPa")
     ax.set_aspect("equal")
     ax.autoscale()
     ax.set_xlabel("x, mm")
-    ax.set_ylabel("y (axial), mm")
-    ax.set_title(f"t = {t * 1e6:.1f} us")
+    ax.set_ylabel("axial position, mm")
+    ax.set_title(f"t = {t * 1e6:.1f} us" + (" (cut y = 0)" if x.shape[1] == 3 else ""))
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -168,13 +217,13 @@ def main(argv=None):
     if MPI.COMM_WORLD.size > 1:
         raise SystemExit("detonation_cylinder.py: the FE-SPH coupling is serial; run it on "
                          "one rank")
-    n_across = 20 if args.quick else args.resolution
+    n_across = QUICK_ACROSS[args.dim] if args.quick else args.resolution
     # the coarse run stops before the walls have doubled their distance from the axis:
     # from there on particles leak through them at this resolution (docs/detonation.md)
     t_end = min(args.t_end, QUICK_END) if args.quick else args.t_end
     out = args.output
     os.makedirs(out, exist_ok=True)
-    sim, solid, sph, coupling, dx, steel, hmx = build(n_across)
+    sim, solid, sph, coupling, dx, steel, hmx = build(n_across, args.dim)
     ps = sph.ps
     mid, quarter = outer_nodes(solid, 0.5 * LENGTH), outer_nodes(solid, 0.25 * LENGTH)
     xdmf = XDMFOutput(solid, os.path.join(out, "shell.xdmf"),
@@ -192,10 +241,11 @@ def main(argv=None):
         t = sim.t
         e = sim.energy()
         lo, hi, peak = fronts(ps, dx, 0.5 * hmx.eos.p_cj)
-        rows.append({"t": t, "x_mid": float(np.abs(solid.x[mid, 0]).mean()),
-                     "x_quarter": float(np.abs(solid.x[quarter, 0]).mean()),
-                     "v_mid": float(np.abs(solid.v[mid, 0]).mean()),
-                     "v_quarter": float(np.abs(solid.v[quarter, 0]).mean()),
+        rows.append({"t": t, "x_mid": float(radial(solid.x[mid]).mean()),
+                     "x_quarter": float(radial(solid.x[quarter]).mean()),
+                     "v_mid": float(radial_velocity(solid.x[mid], solid.v[mid]).mean()),
+                     "v_quarter": float(radial_velocity(solid.x[quarter],
+                                                        solid.v[quarter]).mean()),
                      "front_bottom": lo, "front_top": hi, "peak_y": peak,
                      "through_shell": now_crossed, "inside_cells": now_inside,
                      "energy_total": e["total"], "fe_kinetic": e["fe_kinetic"],
@@ -206,7 +256,7 @@ def main(argv=None):
             next_write += write_every
         for tc in CUTS:
             if tc not in cuts_done and t >= tc * (1.0 - 1e-9):
-                plot_cut(os.path.join(out, f"cut_{tc * 1e6:02.0f}us.png"), solid, ps, t)
+                plot_cut(os.path.join(out, f"cut_{tc * 1e6:02.0f}us.png"), solid, ps, t, dx)
                 cuts_done.add(tc)
         if t >= t_end * (1.0 - 1e-12):
             break
@@ -231,14 +281,20 @@ def main(argv=None):
     gap = h["front_top"] - h["front_bottom"]
     met = np.flatnonzero(np.isfinite(gap) & (gap < 2.0 * dx))
     t_collision = float(h["t"][met[0]]) if met.size else np.nan
-    M = steel.rho0 * WALL
-    C = hmx.rho0 * 2.0 * RADIUS
-    v_sandwich = GURNEY_HMX / np.sqrt(M / C + 1.0 / 3.0)
+    if args.dim == 2:
+        # a slab charge between two plates: the symmetric sandwich, per unit area
+        M, C = steel.rho0 * WALL, hmx.rho0 * 2.0 * RADIUS
+        v_gurney = GURNEY_HMX / np.sqrt(M / C + 1.0 / 3.0)
+    else:
+        # the cylinder, per unit length (verification.md section 5)
+        M = steel.rho0 * np.pi * ((RADIUS + WALL) ** 2 - RADIUS ** 2)
+        C = hmx.rho0 * np.pi * RADIUS ** 2
+        v_gurney = GURNEY_HMX / np.sqrt(M / C + 0.5)
     energy = sim.energy()
     figures = {
         "v_mid": float(h["v_mid"][-1]), "v_quarter": float(h["v_quarter"][-1]),
         "x_mid": float(h["x_mid"][-1]), "x_quarter": float(h["x_quarter"][-1]),
-        "gurney_sandwich": float(v_sandwich), "t_collision": t_collision,
+        "gurney": float(v_gurney), "dim": args.dim, "t_collision": t_collision,
         "t_collision_expected": 0.5 * LENGTH / hmx.eos.D_cj,
         "crossings": crossed, "inside_cells_max": inside,
         "vented": int(vented.sum()),
@@ -261,7 +317,7 @@ def _plots(out, h, fig_values):
     ax.plot(t, h["x_mid"] * 1e3, label="collision plane (y = L/2)")
     ax.plot(t, h["x_quarter"] * 1e3, label="quarter plane (y = L/4)")
     ax.set_xlabel("t, us")
-    ax.set_ylabel("outer wall position |x|, mm")
+    ax.set_ylabel("outer wall radius, mm")
     ax.legend()
     fig.tight_layout()
     fig.savefig(os.path.join(out, "wall_radius.png"), dpi=110)
@@ -281,7 +337,8 @@ def _plots(out, h, fig_values):
 
 def _summary(out, f, t_end, n_across):
     lines = [
-        "# Detonation cylinder (2-D plane-strain axial section)", "",
+        "# Detonation cylinder (" + ("2-D plane-strain axial section" if f["dim"] == 2
+                                     else "3-D, the full cylinder") + ")", "",
         f"charge 2 x {RADIUS * 1e3:.0f} mm wide, {LENGTH * 1e3:.0f} mm long (HMX, proxy for "
         f"JO-9159); walls {WALL * 1e3:.0f} mm (304 stainless, proxy for HR2); detonators on "
         f"the axis at both ends", "",
@@ -296,7 +353,8 @@ def _summary(out, f, t_end, n_across):
         f"v = {f['v_mid']:.0f} m/s |",
         f"| outer wall at the quarter plane | x = {f['x_quarter'] * 1e3:.2f} mm, "
         f"v = {f['v_quarter']:.0f} m/s |",
-        f"| Gurney, symmetric sandwich | {f['gurney_sandwich']:.0f} m/s |",
+        f"| Gurney ({'symmetric sandwich' if f['dim'] == 2 else 'cylinder'}) | "
+        f"{f['gurney']:.0f} m/s |",
         f"| particles through the shell (max at any step) | {f['crossings']} |",
         f"| particles inside FE cells (max at any step) | {f['inside_cells_max']} |",
         f"| particles vented round the wall ends | {f['vented']} |",

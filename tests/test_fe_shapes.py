@@ -80,3 +80,13 @@ def test_bad_input_names_the_fix():
         shapes.disc_geometry([0, 0], 1.0, 2)
     with pytest.raises(ValueError, match="hexahedron"):
         shapes.box_geometry([0, 0, 0], [1, 1, 1], [1, 1, 1], cell="tetrahedron")
+
+
+def test_tube_volume_and_orientation():
+    """The extruded ring: its volume is the ring's polygon area times the length."""
+    n_around = 48
+    volume, jmin = _volume_and_min_jacobian(
+        shapes.tube(MPI.COMM_WORLD, 0.010, 0.012, 0.03, 2, n_around, 5))
+    exact = np.pi * (0.012**2 - 0.010**2) * 0.03
+    assert jmin > 0.0
+    assert abs(volume / exact - _polygon_area_ratio(n_around)) < 1e-12

@@ -1,4 +1,4 @@
-"""Structured meshes of the usual impact and blast bodies: disc, ring, ball, box.
+"""Structured meshes of the usual impact and blast bodies: disc, ring, tube, ball, box.
 
 Each shape exists as geometry arrays (``*_geometry``: nodes and cells, DOLFINx vertex
 order) and as a DOLFINx mesh (same name without the suffix). Several bodies become one
@@ -151,6 +151,20 @@ def annulus_geometry(r_inner, r_outer, n_radial, n_around, *, centre=(0.0, 0.0),
                    _grid_cells([n_radial + 1, n_around + 1]), cell, r_outer)
 
 
+def tube_geometry(r_inner, r_outer, length, n_radial, n_around, n_axial):
+    """Nodes and hexahedra of a tube along z from 0 to ``length``: the ring of
+    :func:`annulus_geometry` extruded in ``n_axial`` layers."""
+    if not length > 0:
+        raise ValueError(f"length = {length} must be > 0")
+    _check_count("n_axial", n_axial)
+    ring, quads = annulus_geometry(r_inner, r_outer, n_radial, n_around)
+    z = np.linspace(0.0, length, n_axial + 1)
+    x = np.concatenate([np.hstack([ring, np.full((len(ring), 1), zk)]) for zk in z])
+    layers = [np.hstack([quads + k * len(ring), quads + (k + 1) * len(ring)])
+              for k in range(n_axial)]
+    return x, _orient(x, np.concatenate(layers), "hexahedron")
+
+
 def ball_geometry(centre, radius, n):
     """Nodes and hexahedra of an O-grid ball with about n cells across its diameter."""
     _check_count("n (cells across the diameter)", n, 4)
@@ -234,5 +248,11 @@ def ball(comm, centre, radius, n):
     return from_pieces(comm, [ball_geometry(centre, radius, n)])
 
 
+def tube(comm, r_inner, r_outer, length, n_radial, n_around, n_axial):
+    """DOLFINx mesh of :func:`tube_geometry`."""
+    return from_pieces(comm, [tube_geometry(r_inner, r_outer, length, n_radial, n_around,
+                                            n_axial)])
+
+
 __all__ = ["annulus", "annulus_geometry", "ball", "ball_geometry", "box", "box_geometry",
-           "disc", "disc_geometry", "from_pieces"]
+           "disc", "disc_geometry", "from_pieces", "tube", "tube_geometry"]
