@@ -12,6 +12,13 @@ import os
 
 logger = logging.getLogger(__name__)
 
+# numba's OpenMP threads spin at their barriers by default. On a machine that other jobs
+# share, a spinning thread takes the core from the one it waits for: the quick 2-D
+# plain-hybrid ball impact took 71 s with spinning and 8.6 s with sleeping threads, on
+# this 2-core machine with one other job. Set before numba loads its threading layer (at
+# the first parallel kernel); a value the user set is kept.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 
 def threads_per_rank(cores, ranks_on_node):
     """numba threads for each of ``ranks_on_node`` ranks sharing ``cores`` cores (>= 1)."""

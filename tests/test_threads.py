@@ -26,3 +26,8 @@ def test_ranks_on_a_node_do_not_oversubscribe_it():
     if node.size > 1:
         assert total <= max(numba.config.NUMBA_NUM_THREADS, node.size)
     node.Free()
+
+
+def test_idle_threads_sleep_unless_the_user_chose():
+    import dolfinx_sph  # noqa: F401  (sets the default on import)
+    assert os.environ.get("OMP_WAIT_POLICY", "").upper() in ("PASSIVE", "ACTIVE")
