@@ -60,3 +60,34 @@ def test_coupled_energy_drift_is_small_and_falls_faster_than_dt(cls, record_prop
     assert fine < 0.45 * coarse           # better than first order in dt
     # the virtual particles' share is a real part of the balance (not round-off)
     assert abs(absorbed) > 10 * coarse
+
+
+@serial
+def test_light_particles_on_a_dense_block_need_the_particles_density():
+    """A gas 270 times lighter than the block lying on its face: with virtual particles
+    at the cell's density the first gas layer is pulled apart at once (density <= 0);
+    at the gas's density the gas expands and the energy balance holds."""
+    from dolfinx_sph.materials import Material
+    from dolfinx_sph.materials.eos import IdealGasEOS
+
+    gas = Material("gas", 10.0, IdealGasEOS(gamma=1.4))
+    results = {}
+    for density in ("cell", "particles"):
+        mesh = dolfinx.mesh.create_rectangle(MPI.COMM_WORLD, [[0, 0], [SIZE, SIZE]],
+                                             [CELLS, CELLS],
+                                             dolfinx.mesh.CellType.quadrilateral)
+        tags = tag_boundary_facets(mesh, {1: lambda x: np.isclose(x[0], SIZE)})
+        solid = ExplicitSolid(mesh, MATERIAL)
+        dx = SIZE / CELLS / 2
+        ps = box([SIZE, 0.0], [1.5 * SIZE, SIZE], dx, gas.rho0, e0=5e6)
+        sph = SPHSolver(ps, MaterialTable([gas]))
+        coupling = MatchingDegreeCoupling(solid, sph, tags, 1, virtual_density=density)
+        sim = Simulation(solid=solid, particles=sph, couplings=[coupling])
+        e0 = sim.energy()["total"]
+        try:
+            sim.run(10e-6)
+            results[density] = abs(sim.energy()["total"] - e0) / e0
+        except FloatingPointError as err:
+            results[density] = str(err)
+    assert "density <= 0" in str(results["cell"])
+    assert isinstance(results["particles"], float) and results["particles"] < 0.01

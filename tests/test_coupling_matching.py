@@ -116,6 +116,8 @@ def test_bad_input_names_the_fix():
         MatchingDegreeCoupling(solid, sph, tags, 2, mode="glued")
     with pytest.raises(ValueError, match="transfer"):
         MatchingDegreeCoupling(solid, sph, tags, 2, transfer="nodes")
+    with pytest.raises(ValueError, match="virtual_density"):
+        MatchingDegreeCoupling(solid, sph, tags, 2, virtual_density="solid")
     mesh = solid.mesh
     fdim = mesh.topology.dim - 1
     interior = dolfinx.mesh.locate_entities(mesh, fdim, lambda x: np.isclose(x[0], 0.5 * SIZE))
