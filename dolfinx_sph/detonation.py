@@ -29,12 +29,14 @@ particles at the products' density (docs/detonation.md, "Gurney").
 
 import logging
 import math
+import time
 
 import numpy as np
 from numba import njit
 
-from .materials import _checks
+from .materials import MaterialTable, _checks
 from .materials.eos import JWLEOS
+from .sph import SPHSolver, box
 
 logger = logging.getLogger(__name__)
 
@@ -281,3 +283,55 @@ def chapman_jouguet(material, *, samples=200001):
     D = math.sqrt(c0 + c1 * dv + c2 * dv * dv)
     pcj = material.rho0 * D * D * (1.0 - Vcj)
     return {"D": D, "p": pcj, "V": Vcj, "u": D * (1.0 - Vcj)}
+
+
+def plane_slab(material, n, *, length=0.02, speed=None, width=DEFAULT_WIDTH):
+    """The 1-D verification of a burn: a column of ``material`` of ``n`` particles on
+    [0, length], lit by a plane at x = 0, run until the front has crossed 80 % of it.
+
+    The front is the largest x with p > P_CJ / 2 (the material's tabulated P_CJ); its
+    speed is the fit over the second half of the run.
+
+    Args:
+        material: a JWL explosive (its tabulated D and P_CJ are the references).
+        n: particles.
+        length: column length, m.
+        speed: detonation speed of the burn, m/s (default the material's D).
+        width: burn ramp, particle spacings.
+
+    Returns:
+        dict: front (speed, m/s), D, peak (mean over the last quarter of the run of the
+        largest pressure, Pa), the state at the pressure peak at the end (p, u, V =
+        rho0/rho, e), wall (s), steps, burn and x (arrays at the end), energy and
+        energy0 (kinetic + internal, J).
+    """
+    table = MaterialTable([material])
+    dx = length / n
+    ps = box([0.0], [length], dx, material.rho0, e0=material.e_initial)
+    burn = ProgrammedBurn(ps, table, initiations=[InitiationPlane([0.0], [1.0])],
+                          speed=speed, width=width)
+    solver = SPHSolver(ps, table, burn=burn)
+    D = material.eos.D_cj if speed is None else speed
+    t_end = 0.8 * length / D
+    hist = []
+
+    def probe(s):
+        p = s.ps.p
+        lit = s.ps.x[p > 0.5 * material.eos.p_cj, 0]
+        if lit.size:
+            hist.append((s.time, lit.max(), p.max()))
+
+    start = time.perf_counter()
+    steps = solver.run(t_end, callback=probe)
+    wall = time.perf_counter() - start
+    t, xf, pk = np.array(hist).T
+    late = t > 0.5 * t_end
+    front = float(np.polyfit(t[late], xf[late], 1)[0])
+    ps = solver.ps
+    i = int(np.argmax(ps.p))
+    return {"front": front, "D": D, "peak": float(pk[t > 0.75 * t_end].mean()),
+            "p": float(ps.p[i]), "u": float(ps.v[i, 0]), "V": material.rho0 / float(ps.rho[i]),
+            "e": float(ps.e[i]), "wall": wall, "steps": steps, "burn": ps.burn.copy(),
+            "x": ps.x[:, 0].copy(),
+            "energy": solver.kinetic_energy() + solver.internal_energy(),
+            "energy0": float(np.sum(ps.m) * material.e_initial)}

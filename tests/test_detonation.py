@@ -6,13 +6,12 @@ burn has no collective part unless it is given a communicator).
 
 import importlib.util
 import os
-import time
 
 import numpy as np
 import pytest
 from mpi4py import MPI
 
-from dolfinx_sph.detonation import (DEFAULT_WIDTH, InitiationPlane, InitiationPoint,
+from dolfinx_sph.detonation import (DEFAULT_WIDTH, InitiationPlane, InitiationPoint, plane_slab,
                                     ProgrammedBurn, chapman_jouguet)
 from dolfinx_sph.materials import MaterialTable, comp_b, elastic_steel, hmx_jo9159_proxy
 from dolfinx_sph.sph import SPHSolver, box, disk, merge
@@ -23,42 +22,8 @@ SLAB = 0.02  # slab length, m
 
 
 def slab(n, *, speed=None, width=DEFAULT_WIDTH):
-    """1-D HMX column [0, SLAB] of n particles, plane initiation at the free end x = 0, run
-    until the front has crossed 80 % of it. Front position = largest x with p > P_CJ / 2.
-
-    Returns:
-        dict: front speed (fit over the second half), D, peak pressure (mean of the last
-        quarter of the run), the state at the pressure peak at the end, wall time.
-    """
-    table = MaterialTable([HMX])
-    dx = SLAB / n
-    ps = box([0.0], [SLAB], dx, HMX.rho0, e0=HMX.e_initial)
-    burn = ProgrammedBurn(ps, table, initiations=[InitiationPlane([0.0], [1.0])],
-                          speed=speed, width=width)
-    solver = SPHSolver(ps, table, burn=burn)
-    D = HMX.eos.D_cj if speed is None else speed
-    t_end = 0.8 * SLAB / D
-    hist = []
-
-    def probe(s):
-        p = s.ps.p
-        lit = s.ps.x[p > 0.5 * HMX.eos.p_cj, 0]
-        if lit.size:
-            hist.append((s.time, lit.max(), p.max()))
-
-    start = time.perf_counter()
-    solver.run(t_end, callback=probe)
-    wall = time.perf_counter() - start
-    t, xf, pk = np.array(hist).T
-    late = t > 0.5 * t_end
-    front = np.polyfit(t[late], xf[late], 1)[0]
-    i = int(np.argmax(solver.ps.p))
-    ps = solver.ps
-    return {"front": front, "D": D, "peak": float(pk[t > 0.75 * t_end].mean()),
-            "p": float(ps.p[i]), "u": float(ps.v[i, 0]), "V": HMX.rho0 / float(ps.rho[i]),
-            "e": float(ps.e[i]), "wall": wall, "burn": ps.burn.copy(), "x": ps.x[:, 0].copy(),
-            "energy": solver.kinetic_energy() + solver.internal_energy(),
-            "energy0": float(np.sum(ps.m) * HMX.e_initial)}
+    """The HMX column of :func:`dolfinx_sph.detonation.plane_slab`, 20 mm long."""
+    return plane_slab(HMX, n, length=SLAB, speed=speed, width=width)
 
 
 def test_chapman_jouguet_of_the_jwl_sets():

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from dolfinx_sph.sph import Sources, neighbour_pairs
-from dolfinx_sph.sph.problems import elastic_bar_1d, rubber_rings, two_blocks_2d
+from dolfinx_sph.sph import Sources
+from dolfinx_sph.sph.problems import elastic_bar_1d, run_rubber_rings, two_blocks_2d
 
 
 def test_elastic_wave_speed_in_bar():
@@ -80,65 +80,19 @@ RINGS_DX = 2.0e-3
 RINGS_T_END = 0.012
 
 
-def _neighbour_sets(ps):
-    """Global ids of each particle's neighbours (gid -> set) and the CSR list."""
-    off, ind = neighbour_pairs(ps.x, ps.h)
-    return {int(ps.gid[i]): set(ps.gid[ind[off[i]:off[i + 1]]].tolist())
-            for i in range(ps.n)}, (off, ind)
-
-
-def _components_per_body(ps, off, ind):
-    """Number of connected sets of neighbours (same body only) of each body."""
-    label = np.full(ps.n, -1)
-    count = 0
-    for start in range(ps.n):
-        if label[start] >= 0:
-            continue
-        label[start] = count
-        stack = [start]
-        while stack:
-            i = stack.pop()
-            for j in ind[off[i]:off[i + 1]]:
-                if label[j] < 0 and ps.body[j] == ps.body[i]:
-                    label[j] = count
-                    stack.append(j)
-        count += 1
-    return [np.unique(label[ps.body == b]).shape[0] for b in np.unique(ps.body)]
-
-
 @pytest.fixture(scope="module", params=[True, False], ids=["artificial_stress", "none"])
 def rings(request):
-    setup = rubber_rings(dx=RINGS_DX, artificial=request.param, t_end=RINGS_T_END)
-    solver = setup.solver()
-    ps = solver.ps
-    initial, _ = _neighbour_sets(ps)
-    v0 = [float(ps.v[ps.body == b, 0].mean()) for b in (0, 1)]
-    e0 = solver.kinetic_energy() + solver.internal_energy()
-    worst = [0.0]
-
-    def energy(sol):
-        e = sol.kinetic_energy() + sol.internal_energy()
-        worst[0] = max(worst[0], abs(e - e0) / e0)
-
-    solver.run(setup.t_end, callback=energy)
-    return request.param, solver, initial, v0, worst[0]
-
-
-def _intact(solver, initial):
-    """Fraction of neighbours kept by the worst particle, components per ring."""
-    ps = solver.ps
-    final, (off, ind) = _neighbour_sets(ps)
-    kept = min(len(final[g] & nb) / len(nb) for g, nb in initial.items())
-    return kept, _components_per_body(ps, off, ind)
+    return request.param, run_rubber_rings(dx=RINGS_DX, artificial=request.param,
+                                           t_end=RINGS_T_END)
 
 
 def test_rubber_rings(rings):
     """Gray, Monaghan & Swift (2001), verification.md §4: with artificial stress the rings
     bounce apart intact; without it tensile clumping tears particles from their neighbours.
     """
-    artificial, solver, initial, v0, worst = rings
-    ps = solver.ps
-    kept, parts = _intact(solver, initial)
+    artificial, run = rings
+    ps = run["solver"].ps
+    kept, parts, worst, v0 = run["kept"], run["parts"], run["energy_error"], run["v0"]
     # pair work = exact counterpart of the pair forces (artificial stress and viscosity
     # included): kinetic + internal energy is constant to round-off, far inside the 2 %
     # the benchmark asks for

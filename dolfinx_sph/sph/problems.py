@@ -5,11 +5,13 @@ options, so that a caller may decompose the particles (MPI) before building the 
 References: docs/sph.md and /shared/reference/verification.md (sections 1, 3, 4).
 """
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..materials import Elastic, IdealGasEOS, LinearEOS, Material, MaterialTable
+from .neighbours import neighbour_pairs
 from .particles import FLAG_FIXED, box, from_points, merge, ring
 from .solver import ArtificialStress, SPHSolver
 
@@ -194,3 +196,74 @@ def rubber_rings(*, dx=1.0e-3, eta=1.5, artificial=True, kernel="cubic_spline",
         t_end = 2.0 * r["r_outer"] / c0 * 4.0
     return Setup(ps, elastic_table(rho0, K, G, name="rubber (rings proxy)"), options,
                  t_end, dict(dx=dx, speed=v, c0=c0))
+
+
+def connected_parts_per_body(ps, offsets, indices):
+    """Number of connected sets of neighbours (same body only) in each body.
+
+    A body that fractured or clumped into pieces has more than one; a body held together
+    by its neighbour links has one.
+
+    Args:
+        ps: ParticleSet.
+        offsets, indices: gather-form neighbour lists of all its particles
+            (:func:`~dolfinx_sph.sph.neighbour_pairs`).
+
+    Returns:
+        list of int, one per body id in increasing order.
+    """
+    label = np.full(ps.n, -1)
+    count = 0
+    for start in range(ps.n):
+        if label[start] >= 0:
+            continue
+        label[start] = count
+        stack = [start]
+        while stack:
+            i = stack.pop()
+            for j in indices[offsets[i]:offsets[i + 1]]:
+                if label[j] < 0 and ps.body[j] == ps.body[i]:
+                    label[j] = count
+                    stack.append(j)
+        count += 1
+    return [int(np.unique(label[ps.body == b]).shape[0]) for b in np.unique(ps.body)]
+
+
+def neighbour_sets(ps):
+    """Global ids of each particle's neighbours (gid -> set) and the CSR lists."""
+    off, ind = neighbour_pairs(ps.x, ps.h)
+    return {int(ps.gid[i]): set(ps.gid[ind[off[i]:off[i + 1]]].tolist())
+            for i in range(ps.n)}, (off, ind)
+
+
+def run_rubber_rings(**options):
+    """Run :func:`rubber_rings` (its keyword options) to its end time and measure it.
+
+    Returns:
+        dict: solver, v0 (initial mean x velocity of each ring), energy_error (largest
+        |E(t) - E(0)| / E(0), kinetic + internal), kept (the smallest fraction of its
+        initial neighbours any particle keeps), parts (connected parts of each ring),
+        rebound (mean of -v/v0 of the two rings), wall (s), steps.
+    """
+    setup = rubber_rings(**options)
+    solver = setup.solver()
+    ps = solver.ps
+    initial, _ = neighbour_sets(ps)
+    v0 = [float(ps.v[ps.body == b, 0].mean()) for b in (0, 1)]
+    e0 = solver.kinetic_energy() + solver.internal_energy()
+    worst = [0.0]
+
+    def energy(sol):
+        e = sol.kinetic_energy() + sol.internal_energy()
+        worst[0] = max(worst[0], abs(e - e0) / e0)
+
+    start = time.perf_counter()
+    steps = solver.run(setup.t_end, callback=energy)
+    wall = time.perf_counter() - start
+    ps = solver.ps
+    final, (off, ind) = neighbour_sets(ps)
+    kept = min(len(final[g] & nb) / len(nb) for g, nb in initial.items())
+    v = [float(ps.v[ps.body == b, 0].mean()) for b in (0, 1)]
+    return {"solver": solver, "v0": v0, "energy_error": worst[0], "kept": kept,
+            "parts": connected_parts_per_body(ps, off, ind),
+            "rebound": -0.5 * (v[0] / v0[0] + v[1] / v0[1]), "wall": wall, "steps": steps}
