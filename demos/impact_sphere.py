@@ -10,7 +10,8 @@ Methods:
     matching      matching-degree virtual particles (contact mode: the sides may separate)
     plain-hybrid  one virtual particle per cell (eps = 1)
     master-slave  particles pushed back from the facets (no pair forces)
-    fe-only       both bodies meshed, frictionless node-to-facet contact both ways
+    fe-only       both bodies meshed, elastic frictionless node-to-facet contact both
+                  ways (penalty springs, no damping)
     sph-only      both bodies particles, at a spacing that costs about the coupled run
 
 Each run writes ``OUTPUT/<dim>d/<method>/``: history.csv, summary.json, snapshot.png and
@@ -36,7 +37,7 @@ from dolfinx_sph.analysis import energy_error, high_frequency_fraction, rate
 from dolfinx_sph.coupling import MasterSlaveCoupling, MatchingDegreeCoupling, PlainHybridCoupling
 from dolfinx_sph.coupling.kernels import CELL_SIMPLICES
 from dolfinx_sph.coupling.matching import count_inside
-from dolfinx_sph.coupling.slave import FacetContact
+from dolfinx_sph.coupling.slave import PenaltyFacetContact
 from dolfinx_sph.fe import shapes
 from dolfinx_sph.io import ParticleOutput, XDMFOutput
 from dolfinx_sph.materials import MaterialTable, al6061_t6
@@ -133,8 +134,10 @@ class Scene:
                 # the ball lies 0.1 cells above the face (y = 0): split the bodies half-way
                 gap = 0.05 * self.cell
                 self.solid.set_initial_velocity(lambda x: np.outer(down, x[1] > gap)[:dim])
-                couplings = [FacetContact(self.solid, self.tags, BALL_SURFACE, IMPACT_FACE),
-                             FacetContact(self.solid, self.tags, IMPACT_FACE, BALL_SURFACE)]
+                # the publication's comparison: an elastic slip line (penalty, no damping)
+                couplings = [
+                    PenaltyFacetContact(self.solid, self.tags, BALL_SURFACE, IMPACT_FACE),
+                    PenaltyFacetContact(self.solid, self.tags, IMPACT_FACE, BALL_SURFACE)]
             else:
                 ball = self._ball_particles(centre, down)
                 self.particles = SPHSolver(ball, MaterialTable([self.material]))

@@ -99,6 +99,7 @@ class Simulation:
                                  "set: build the couplings on this Simulation's parts")
         self._virtual = [c for c in self.couplings if hasattr(c, "make_sources")]
         self._corrections = [c for c in self.couplings if hasattr(c, "correct")]
+        self._forcing = [c for c in self.couplings if hasattr(c, "add_forces")]
         self.cfl = float(cfl)
         self.dt_collapse = float(dt_collapse)
         self.comm = solid.comm if solid is not None else getattr(particles, "comm",
@@ -144,6 +145,8 @@ class Simulation:
         t0 = clock()
         if solid is not None:
             solid.compute_internal_force()
+            for coupling in self._forcing:
+                coupling.add_forces()
         t1 = clock()
         self.timings["fe"] += t1 - t0
         if sph is not None:

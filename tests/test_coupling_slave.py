@@ -8,7 +8,7 @@ import dolfinx.mesh
 
 from dolfinx_sph import ExplicitSolid, Simulation, tag_boundary_facets
 from dolfinx_sph._compat import create_mesh
-from dolfinx_sph.coupling import FacetContact, MasterSlaveCoupling, kernels
+from dolfinx_sph.coupling import FacetContact, MasterSlaveCoupling, PenaltyFacetContact, kernels
 from dolfinx_sph.coupling.problems import block_and_particles
 from dolfinx_sph.materials import MaterialTable, elastic
 from dolfinx_sph.sph import SPHSolver, box
@@ -132,10 +132,12 @@ def two_bars(length, cells, width_cells):
 
 
 @serial
-def test_two_bars_exchange_velocities(record_property):
+@pytest.mark.parametrize("kind", [FacetContact, PenaltyFacetContact])
+def test_two_bars_exchange_velocities(kind, record_property):
     """Identical elastic bars (plane strain, lateral rollers) at relative speed v:
     stress rho c_p v / 2 at mid-length, contact time 2 L / c_p, velocities exchanged
-    (verification.md section 1)."""
+    (verification.md section 1); with the penalty contact the energy account (the
+    spring's energy is external work) holds to 1 %."""
     length, cells, v = 0.05, 100, 10.0
     mesh, tags = two_bars(length, cells, 2)
     mat = elastic(RHO, E, NU)
@@ -145,9 +147,10 @@ def test_two_bars_exchange_velocities(record_property):
     bar1 = np.zeros(solid.num_nodes, dtype=bool)
     bar1[solid.cells[xc[:, 0] < length]] = True
     solid.v[:, 0] = np.where(bar1, 0.5 * v, -0.5 * v)
-    contact = FacetContact(solid, tags, 1, 2)
+    contact = kind(solid, tags, 1, 2)
     sim = Simulation(solid=solid, couplings=[contact])
     p0 = sim.momentum()
+    e0 = 0.5 * float(np.sum(solid.mass[:, None] * solid.v ** 2))
     scale = np.sum(solid.mass) * 0.5 * v
     K, G = E / (3 * (1 - 2 * NU)), E / (2 * (1 + NU))
     c_p = np.sqrt((K + 4 * G / 3) / RHO)
@@ -181,6 +184,10 @@ def test_two_bars_exchange_velocities(record_property):
     assert contact_time == pytest.approx(2 * length / c_p, rel=0.05)
     assert v1 == pytest.approx(-0.5 * v, rel=0.05)
     assert v2 == pytest.approx(0.5 * v, rel=0.05)
+    if kind is PenaltyFacetContact:
+        drift = abs(sim.energy()["total"] - e0) / e0
+        record_property("energy_drift", drift)
+        assert drift < 0.01
 
 
 @serial

@@ -228,6 +228,14 @@ class _SlaveContact:
         """Number of slave points behind a master facet (within one facet size)."""
         return self._sweep(1.0, False)[0]
 
+    def _sweep_of(self, x, slaves):
+        """Count of the given nodes of the solid behind the master facets (no change)."""
+        solid = self.solid
+        _, size, _, normal = self.surface.geometry(solid.x)
+        return push_back(x, solid.v, solid.mass, slaves, slaves, solid.x, solid.v,
+                         solid.mass, self._simplices, self._simplex_facet, normal, size,
+                         1.0, False)[0]
+
     def correct(self, dt):
         """Push the penetrated slaves back onto the master facets (after the drift).
 
@@ -306,3 +314,105 @@ class FacetContact(_SlaveContact):
     def _slaves(self):
         s = self.solid
         return s.x, s.v, s.mass, self.slave_nodes, self.slave_nodes
+
+
+#: Penalty stiffness of :class:`PenaltyFacetContact` per slave node, as k = scale m / dt^2
+#: (m the node's mass, dt the solid's stable step before the CFL factor): the contact
+#: spring's own step limit is then 2 / sqrt(scale) dt, far above dt. 0.1 is the usual
+#: penalty scale of explicit codes (LS-DYNA's SLSFAC default).
+DEFAULT_PENALTY = 0.1
+
+
+@njit(cache=True)
+def penalty_forces(x, slaves, k, simplices, simplex_facet, outward, depth, f):
+    """Add the penalty contact forces into f: slave i behind simplex j (as in
+    :func:`push_back`) gets k_i |g| n, the simplex's nodes -N_a k_i |g| n.
+
+    Returns:
+        (number of penetrated slaves, elastic energy sum k g^2 / 2).
+    """
+    dim = x.shape[1]
+    nsv = simplices.shape[1]
+    weights = np.empty(nsv)
+    best_w = np.empty(nsv)
+    normal = np.empty(dim)
+    count = 0
+    energy = 0.0
+    for m in range(slaves.shape[0]):
+        i = slaves[m]
+        best = -1
+        best_gap = -np.inf
+        for j in range(simplices.shape[0]):
+            skip = False
+            for q in range(nsv):
+                if simplices[j, q] == i:
+                    skip = True
+            if skip:
+                continue
+            fct = simplex_facet[j]
+            gap = _behind(x[i], x, simplices[j], outward[fct], weights)
+            if -depth[fct] < gap < 0.0 and gap > best_gap:
+                best, best_gap = j, gap
+                best_w[:] = weights
+        if best < 0:
+            continue
+        count += 1
+        nodes = simplices[best]
+        _facet_normal(x, nodes, outward[simplex_facet[best]], normal)
+        push = -k[m] * best_gap
+        energy += 0.5 * k[m] * best_gap * best_gap
+        for d in range(dim):
+            f[i, d] += push * normal[d]
+            for q in range(nsv):
+                f[nodes[q], d] -= best_w[q] * push * normal[d]
+    return count, energy
+
+
+class PenaltyFacetContact:
+    """Elastic, frictionless node-to-facet contact between two tagged surfaces of one
+    mesh: a penetrated slave node and the master facet are pushed apart by a linear spring
+    on the gap, with no damping (the slip line of an elastic contact).
+
+    The forces go into the solid's external force before the kick
+    (``Simulation`` calls :meth:`add_forces`), so the spring's energy is accounted as
+    external work; momentum is conserved to round-off. Unlike :class:`FacetContact`, the
+    contact gives back the energy it stores: an elastic impact rebounds.
+
+    Args:
+        solid: The :class:`~dolfinx_sph.fe.ExplicitSolid` (serial).
+        facet_tags: Facet meshtags of the solid's mesh.
+        slave_tags: Tag or tags of the facets whose nodes are the slaves.
+        master_tags: Tag or tags of the exterior facets they must not cross.
+        scale: Penalty scale: k = scale m / dt^2 per slave node (:data:`DEFAULT_PENALTY`).
+
+    Raises:
+        ValueError: a tag marks no facet, tagged master facets are interior ones, or
+            scale is not in (0, 1].
+        NotImplementedError: under MPI.
+    """
+
+    def __init__(self, solid, facet_tags, slave_tags, master_tags, *, scale=DEFAULT_PENALTY):
+        if not 0.0 < scale <= 1.0:
+            raise ValueError(f"scale = {scale}: the penalty scale must be in (0, 1] "
+                             f"(default {DEFAULT_PENALTY})")
+        self._geometry = _SlaveContact(solid, facet_tags, master_tags)
+        self.solid = solid
+        self.surface = self._geometry.surface
+        self.slave_nodes = np.ascontiguousarray(solid.facet_nodes(facet_tags, slave_tags),
+                                                dtype=np.int64)
+        dt = solid.stable_time_step()
+        self.stiffness = scale * solid.mass[self.slave_nodes] / dt ** 2
+        self.diagnostics = {}
+
+    def add_forces(self):
+        """Add this step's contact forces to the solid's external force."""
+        g = self._geometry
+        _, size, _, normal = self.surface.geometry(self.solid.x)
+        count, energy = penalty_forces(self.solid.x, self.slave_nodes, self.stiffness,
+                                       g._simplices, g._simplex_facet, normal, size,
+                                       self.solid.external_force())
+        self.diagnostics = {"penetrations": count, "spring_energy": energy}
+
+    def penetrations(self):
+        """Number of slave nodes behind a master facet (within one facet size)."""
+        return self._geometry._sweep_of(self.solid.x, self.slave_nodes)
