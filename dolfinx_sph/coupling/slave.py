@@ -87,6 +87,54 @@ def _behind(p, xm, nodes, outward, weights):
 
 
 @njit(cache=True)
+def _grown_boxes(xm, simplices, simplex_facet, depth):
+    """Bounding box of each simplex grown by its facet's depth: the cheap first test."""
+    dim = xm.shape[1]
+    lo = np.empty((simplices.shape[0], dim))
+    hi = np.empty((simplices.shape[0], dim))
+    for j in range(simplices.shape[0]):
+        grow = depth[simplex_facet[j]]
+        for d in range(dim):
+            lo[j, d] = np.inf
+            hi[j, d] = -np.inf
+            for q in range(simplices.shape[1]):
+                lo[j, d] = min(lo[j, d], xm[simplices[j, q], d])
+                hi[j, d] = max(hi[j, d], xm[simplices[j, q], d])
+            lo[j, d] -= grow
+            hi[j, d] += grow
+    return lo, hi
+
+
+@njit(cache=True)
+def _deepest(p, own, xm, simplices, simplex_facet, outward, depth, tol, lo, hi, weights,
+             best_w):
+    """The master simplex point p is most deeply behind: gap in (-depth, -tol depth), the
+    largest such; simplices holding node ``own`` are skipped. Returns (simplex or -1, gap)
+    and leaves its facet shape functions in best_w."""
+    best = -1
+    best_gap = -np.inf
+    for j in range(simplices.shape[0]):
+        near = True
+        for d in range(xm.shape[1]):
+            if p[d] < lo[j, d] or p[d] > hi[j, d]:
+                near = False
+        if not near:
+            continue
+        skip = False
+        for q in range(simplices.shape[1]):
+            if simplices[j, q] == own:
+                skip = True
+        if skip:
+            continue
+        f = simplex_facet[j]
+        gap = _behind(p, xm, simplices[j], outward[f], weights)
+        if -depth[f] < gap < -tol * depth[f] and gap > best_gap:
+            best, best_gap = j, gap
+            best_w[:] = weights
+    return best, best_gap
+
+
+@njit(cache=True)
 def push_back(xs, vs, ms, slaves, own, xm, vm, mm, simplices, simplex_facet, outward, depth,
               dt, apply):
     """One sweep over the slaves against the master facets, split into simplices.
@@ -110,41 +158,11 @@ def push_back(xs, vs, ms, slaves, own, xm, vm, mm, simplices, simplex_facet, out
     weights = np.empty(nsv)
     best_w = np.empty(nsv)
     normal = np.empty(dim)
-    # bounding box of each simplex grown by its facet's depth: the cheap first test
-    lo = np.empty((simplices.shape[0], dim))
-    hi = np.empty((simplices.shape[0], dim))
-    for j in range(simplices.shape[0]):
-        grow = depth[simplex_facet[j]]
-        for d in range(dim):
-            lo[j, d] = np.inf
-            hi[j, d] = -np.inf
-            for q in range(nsv):
-                lo[j, d] = min(lo[j, d], xm[simplices[j, q], d])
-                hi[j, d] = max(hi[j, d], xm[simplices[j, q], d])
-            lo[j, d] -= grow
-            hi[j, d] += grow
+    lo, hi = _grown_boxes(xm, simplices, simplex_facet, depth)
     for k in range(slaves.shape[0]):
         i = slaves[k]
-        best = -1
-        best_gap = -np.inf
-        for j in range(simplices.shape[0]):
-            near = True
-            for d in range(dim):
-                if xs[i, d] < lo[j, d] or xs[i, d] > hi[j, d]:
-                    near = False
-            if not near:
-                continue
-            skip = False
-            for q in range(nsv):
-                if simplices[j, q] == own[k]:
-                    skip = True
-            if skip:
-                continue
-            f = simplex_facet[j]
-            gap = _behind(xs[i], xm, simplices[j], outward[f], weights)
-            if -depth[f] < gap < -GAP_TOL * depth[f] and gap > best_gap:
-                best, best_gap = j, gap
-                best_w[:] = weights
+        best, best_gap = _deepest(xs[i], own[k], xm, simplices, simplex_facet, outward,
+                                  depth, GAP_TOL, lo, hi, weights, best_w)
         if best < 0:
             continue
         count += 1
@@ -338,22 +356,11 @@ def penalty_forces(x, slaves, k, simplices, simplex_facet, outward, depth, f):
     normal = np.empty(dim)
     count = 0
     energy = 0.0
+    lo, hi = _grown_boxes(x, simplices, simplex_facet, depth)
     for m in range(slaves.shape[0]):
         i = slaves[m]
-        best = -1
-        best_gap = -np.inf
-        for j in range(simplices.shape[0]):
-            skip = False
-            for q in range(nsv):
-                if simplices[j, q] == i:
-                    skip = True
-            if skip:
-                continue
-            fct = simplex_facet[j]
-            gap = _behind(x[i], x, simplices[j], outward[fct], weights)
-            if -depth[fct] < gap < 0.0 and gap > best_gap:
-                best, best_gap = j, gap
-                best_w[:] = weights
+        best, best_gap = _deepest(x[i], i, x, simplices, simplex_facet, outward, depth, 0.0,
+                                  lo, hi, weights, best_w)
         if best < 0:
             continue
         count += 1
