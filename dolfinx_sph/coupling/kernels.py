@@ -232,6 +232,34 @@ def points_inside_cells(points, x, cells, candidates, simplices, tol, inside):
 
 
 @njit(cache=True)
+def projection_coordinates(p, x, nodes):
+    """Coordinates (s, t) of the orthogonal projection of point p on the line of the
+    segment (2 nodes; t = 0) or the plane of the triangle (3 nodes) ``nodes`` of x: the
+    projection is x_a + s (x_b - x_a) + t (x_c - x_a). Not clamped to the facet."""
+    a = nodes[0]
+    if nodes.shape[0] == 2:
+        ee, pe = 0.0, 0.0
+        for d in range(x.shape[1]):
+            e = x[nodes[1], d] - x[a, d]
+            ee += e * e
+            pe += (p[d] - x[a, d]) * e
+        return pe / ee, 0.0
+    # the 2 x 2 Gram system of the triangle's edges
+    a00, a01, a11, b0, b1 = 0.0, 0.0, 0.0, 0.0, 0.0
+    for d in range(x.shape[1]):
+        e1 = x[nodes[1], d] - x[a, d]
+        e2 = x[nodes[2], d] - x[a, d]
+        r = p[d] - x[a, d]
+        a00 += e1 * e1
+        a01 += e1 * e2
+        a11 += e2 * e2
+        b0 += e1 * r
+        b1 += e2 * r
+    det = a00 * a11 - a01 * a01
+    return (a11 * b0 - a01 * b1) / det, (a00 * b1 - a01 * b0) / det
+
+
+@njit(cache=True)
 def facet_transfer(xv, x, facet_nodes, centre, active, weight, node):
     """Transfer point of each virtual particle on the coupling surface: its projection on
     the nearest active facet (by centre distance), as facet-node weights (the facet's own
@@ -261,31 +289,14 @@ def facet_transfer(xv, x, facet_nodes, centre, active, weight, node):
         f = best
         for a in range(nfv):
             node[i, a] = facet_nodes[f, a]
-        p0 = facet_nodes[f, 0]
         if nfv == 2:
-            ee, pe = 0.0, 0.0
-            for d in range(dim):
-                e = x[facet_nodes[f, 1], d] - x[p0, d]
-                ee += e * e
-                pe += (xv[i, d] - x[p0, d]) * e
-            t = min(1.0, max(0.0, pe / ee))
+            t = min(1.0, max(0.0, projection_coordinates(xv[i], x, facet_nodes[f])[0]))
             weight[i, 0] = 1.0 - t
             weight[i, 1] = t
         elif nfv == 3:
-            # barycentric coordinates of the projection (least squares in the plane)
-            a00, a01, a11, b0, b1 = 0.0, 0.0, 0.0, 0.0, 0.0
-            for d in range(dim):
-                e1 = x[facet_nodes[f, 1], d] - x[p0, d]
-                e2 = x[facet_nodes[f, 2], d] - x[p0, d]
-                r = xv[i, d] - x[p0, d]
-                a00 += e1 * e1
-                a01 += e1 * e2
-                a11 += e2 * e2
-                b0 += e1 * r
-                b1 += e2 * r
-            det = a00 * a11 - a01 * a01
-            l1 = max(0.0, (a11 * b0 - a01 * b1) / det)
-            l2 = max(0.0, (a00 * b1 - a01 * b0) / det)
+            l1, l2 = projection_coordinates(xv[i], x, facet_nodes[f])
+            l1 = max(0.0, l1)
+            l2 = max(0.0, l2)
             s = l1 + l2
             if s > 1.0:
                 l1 /= s

@@ -13,6 +13,7 @@ import math
 import numpy as np
 from numba import njit
 
+from dolfinx_sph.coupling.kernels import projection_coordinates
 from dolfinx_sph.coupling.surface import CouplingSurface
 
 logger = logging.getLogger(__name__)
@@ -29,61 +30,30 @@ MAX_SWEEPS = 20
 
 
 @njit(cache=True)
-def _behind(p, xm, nodes, outward, weights):
+def _behind(p, xm, nodes, outward, weights, normal):
     """Gap of point p along the outward normal of the simplex facet ``nodes`` (a segment
     in 2-D, a triangle in 3-D) and the facet shape functions at its projection (written
-    to ``weights``); +inf when the projection falls outside the facet."""
-    dim = xm.shape[1]
-    a = nodes[0]
-    if dim == 2:
-        b = nodes[1]
-        tx = xm[b, 0] - xm[a, 0]
-        ty = xm[b, 1] - xm[a, 1]
-        length2 = tx * tx + ty * ty
-        rx = p[0] - xm[a, 0]
-        ry = p[1] - xm[a, 1]
-        s = (rx * tx + ry * ty) / length2
-        if s < -EDGE_TOL or s > 1.0 + EDGE_TOL:
-            return np.inf
-        s = min(max(s, 0.0), 1.0)
-        length = math.sqrt(length2)
-        nx = -ty / length
-        ny = tx / length
-        if nx * outward[0] + ny * outward[1] < 0.0:
-            nx, ny = -nx, -ny
-        weights[0] = 1.0 - s
-        weights[1] = s
-        return rx * nx + ry * ny
-    b = nodes[1]
-    c = nodes[2]
-    e1x, e1y, e1z = xm[b, 0] - xm[a, 0], xm[b, 1] - xm[a, 1], xm[b, 2] - xm[a, 2]
-    e2x, e2y, e2z = xm[c, 0] - xm[a, 0], xm[c, 1] - xm[a, 1], xm[c, 2] - xm[a, 2]
-    rx, ry, rz = p[0] - xm[a, 0], p[1] - xm[a, 1], p[2] - xm[a, 2]
-    # barycentric coordinates of the projection from the 2 x 2 Gram system
-    g11 = e1x * e1x + e1y * e1y + e1z * e1z
-    g12 = e1x * e2x + e1y * e2y + e1z * e2z
-    g22 = e2x * e2x + e2y * e2y + e2z * e2z
-    r1 = rx * e1x + ry * e1y + rz * e1z
-    r2 = rx * e2x + ry * e2y + rz * e2z
-    det = g11 * g22 - g12 * g12
-    s = (g22 * r1 - g12 * r2) / det
-    t = (g11 * r2 - g12 * r1) / det
+    to ``weights``; ``normal`` is scratch); +inf when the projection falls outside the
+    facet."""
+    s, t = projection_coordinates(p, xm, nodes)
     if s < -EDGE_TOL or t < -EDGE_TOL or s + t > 1.0 + EDGE_TOL:
         return np.inf
     s = max(s, 0.0)
     t = max(t, 0.0)
     if s + t > 1.0:
         s, t = s / (s + t), t / (s + t)
-    nx = e1y * e2z - e1z * e2y
-    ny = e1z * e2x - e1x * e2z
-    nz = e1x * e2y - e1y * e2x
-    norm = math.sqrt(nx * nx + ny * ny + nz * nz)
-    if nx * outward[0] + ny * outward[1] + nz * outward[2] < 0.0:
-        norm = -norm
-    weights[0] = 1.0 - s - t
-    weights[1] = s
-    weights[2] = t
-    return (rx * nx + ry * ny + rz * nz) / norm
+    _facet_normal(xm, nodes, outward, normal)
+    gap = 0.0
+    for d in range(xm.shape[1]):
+        gap += (p[d] - xm[nodes[0], d]) * normal[d]
+    if nodes.shape[0] == 2:
+        weights[0] = 1.0 - s
+        weights[1] = s
+    else:
+        weights[0] = 1.0 - s - t
+        weights[1] = s
+        weights[2] = t
+    return gap
 
 
 @njit(cache=True)
@@ -107,7 +77,7 @@ def _grown_boxes(xm, simplices, simplex_facet, depth):
 
 @njit(cache=True)
 def _deepest(p, own, xm, simplices, simplex_facet, outward, depth, tol, lo, hi, weights,
-             best_w):
+             best_w, normal):
     """The master simplex point p is most deeply behind: gap in (-depth, -tol depth), the
     largest such; simplices holding node ``own`` are skipped. Returns (simplex or -1, gap)
     and leaves its facet shape functions in best_w."""
@@ -127,7 +97,7 @@ def _deepest(p, own, xm, simplices, simplex_facet, outward, depth, tol, lo, hi, 
         if skip:
             continue
         f = simplex_facet[j]
-        gap = _behind(p, xm, simplices[j], outward[f], weights)
+        gap = _behind(p, xm, simplices[j], outward[f], weights, normal)
         if -depth[f] < gap < -tol * depth[f] and gap > best_gap:
             best, best_gap = j, gap
             best_w[:] = weights
@@ -162,7 +132,7 @@ def push_back(xs, vs, ms, slaves, own, xm, vm, mm, simplices, simplex_facet, out
     for k in range(slaves.shape[0]):
         i = slaves[k]
         best, best_gap = _deepest(xs[i], own[k], xm, simplices, simplex_facet, outward,
-                                  depth, GAP_TOL, lo, hi, weights, best_w)
+                                  depth, GAP_TOL, lo, hi, weights, best_w, normal)
         if best < 0:
             continue
         count += 1
@@ -360,7 +330,7 @@ def penalty_forces(x, slaves, k, simplices, simplex_facet, outward, depth, f):
     for m in range(slaves.shape[0]):
         i = slaves[m]
         best, best_gap = _deepest(x[i], i, x, simplices, simplex_facet, outward, depth, 0.0,
-                                  lo, hi, weights, best_w)
+                                  lo, hi, weights, best_w, normal)
         if best < 0:
             continue
         count += 1
