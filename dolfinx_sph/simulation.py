@@ -43,13 +43,19 @@ def _merge_sources(parts):
     cat = {name: np.concatenate([getattr(p, name) for p in parts])
            for name in ("x", "v", "m", "rho", "h", "c", "p", "S")}
     gated = [p for p in parts if p.face is not None]
+    # the consistency factor needs every source's normal, which a tied part of a gated
+    # set cannot keep (its zero normal is what keeps it ungated): off for such a mix
+    consistent = all(p.consistent for p in parts) and len(gated) in (0, len(parts))
     if gated:
         # a tied coupling's sources get a zero normal: never gated
         for name in ("face", "normal"):
             cat[name] = np.concatenate([getattr(p, name) if p.face is not None
                                         else np.zeros_like(p.x) for p in parts])
         cat["reach"] = gated[0].reach
-    return Sources(**cat, want_energy=any(p.energy is not None for p in parts))
+    elif consistent:
+        cat["normal"] = np.concatenate([p.normal for p in parts])
+    return Sources(**cat, want_energy=any(p.energy is not None for p in parts),
+                   consistent=consistent)
 
 
 def _pair_with_force_pass(moved, merged, force_parts, force_merged):

@@ -44,8 +44,9 @@ def _check(r, record_property):
 
 
 def test_matching_degree_ball_on_block(record_property):
-    """Measured (n = 12): t_c 3.0 % long, F_max 11 % low, restitution 0.79, no particle
-    inside a cell; the same on 2 ranks to round-off."""
+    """Measured (n = 12): t_c 0.2 % off, F_max 4.9 % low, restitution 0.86, no particle
+    inside a cell (n = 8 / 16 / 20: 2.8 / 2.8 / 4.8 % and 5.6 / 0.7 / 1.2 %, none inside
+    either); the same on 2 ranks to round-off."""
     r = hertz_impact("matching", N_PARTICLES)
     _check(r, record_property)
     assert r["penetrations"] == 0

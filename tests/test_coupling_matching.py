@@ -143,26 +143,49 @@ def test_fe_only_and_particles_only_scenes_run():
     assert sim.step_count > 0 and sim.t == pytest.approx(1e-7)
 
 
-@pytest.mark.parametrize("ratio", [1.0, 2.0])
-def test_transmission_reflects_less_than_two_percent(ratio):
+@pytest.mark.parametrize("ratio, width", [(0.25, 48), (0.5, 48), (1.0, 24), (2.0, 24)])
+def test_transmission_reflects_less_than_two_percent(ratio, width):
     """Pulse from the FE side through an FE|SPH interface in one material (16-spacing
-    ramps, a 24-spacing wide bar, the all-FE reference at the coupled step): measured
-    R = 0.011 / 0.010, T = 1.015 / 1.016 at L/dx = 1 / 2 (docs/coupling.md)."""
-    result = transmission(ratio, side="fe", ramp=16.0, width=24)
+    ramps, the all-FE reference at the coupled step). Measured R = 0.012 / 0.012 / 0.011 /
+    0.010, T = 1.009 / 1.006 / 1.014 / 1.016 at L/dx = 0.25 / 0.5 / 1 / 2. The cells finer
+    than the spacing need the kernel-sum consistency of the virtual pairs (without it
+    R = 0.027 / 0.023 at width 24) and a bar 48 spacings wide (at 24: T = 1.022 / 1.020,
+    the narrow particle half's free faces; docs/coupling.md)."""
+    result = transmission(ratio, side="fe", ramp=16.0, width=width)
     assert result["reflected"] <= 0.02
     assert result["transmitted"] == pytest.approx(1.0, abs=0.02)
+
+
+#: Artificial viscosity (alpha, beta) of the particles for an elastic wave: the shock
+#: defaults (1, 2) take 5.4 % off the plateau of an all-SPH bar between the two probes.
+ELASTIC_WAVE_VISCOSITY = (0.1, 0.2)
 
 
 @pytest.mark.parametrize("ratio", [1.0, 2.0])
 def test_pulse_from_the_sph_side_crosses(ratio):
     """The same bar with the pulse launched by a particle wall at the far end of the SPH
-    half (reference: the all-SPH bar at the coupled step). Measured R = 0.0055 / 0.013,
-    T = 0.956 / 0.971 at L/dx = 1 / 2: the 3-4 % short of T is the particles' own plateau
-    decay between the probe and the interface (an all-SPH bar loses 5.4 % between the two
-    probes, twice that distance; the artificial viscosity acts in compression)."""
-    result = transmission(ratio, side="sph", ramp=16.0, width=24)
+    half (reference: the all-SPH bar at the coupled step), the particles' artificial
+    viscosity set for an elastic wave. Measured R = 0.0038 / 0.0128, T = 0.986 / 0.987 at
+    L/dx = 1 / 2 (with the shock defaults T = 0.956 / 0.971: the viscosity's own plateau
+    decay before the interface; docs/coupling.md)."""
+    result = transmission(ratio, side="sph", ramp=16.0, width=24,
+                          viscosity=ELASTIC_WAVE_VISCOSITY)
     assert result["reflected"] <= 0.02
-    assert 0.94 < result["transmitted"] < 1.02
+    assert result["transmitted"] == pytest.approx(1.0, abs=0.02)
+
+
+def test_shear_pulse_crosses_the_tied_interface():
+    """A shear pulse (v_y, sigma_xy, at c_s = c_0 / sqrt 2 for nu = 0) from the FE side
+    crosses the tied interface at L/dx = 1, 16-spacing ramps. The FE half's lateral faces
+    are rollers (the plane wave's v_x = 0); the particles' are free and cannot carry
+    sigma_xy, so the bar is 200 spacings wide and probed within 6 spacings of its axis,
+    out of reach of the edge waves until the run ends. Measured: incident 1.002 rho c_s v,
+    R = 0.0098, T = 1.005 (docs/coupling.md; a coupling that carried only normal pair
+    forces would give T near 0)."""
+    result = transmission(1.0, side="fe", wave="s", ramp=16.0, width=200, band=6.0)
+    assert result["incident"] == pytest.approx(result["expected"], rel=0.02)
+    assert result["reflected"] <= 0.02
+    assert result["transmitted"] == pytest.approx(1.0, abs=0.02)
 
 
 @pytest.fixture(scope="module")
@@ -176,7 +199,7 @@ def bar_pulses():
 
 def test_tied_interface_carries_tension_as_it_carries_compression(bar_pulses):
     """A tensile pulse crosses the tied interface as a compressive one does (linear
-    elasticity: same |T|). Measured R = 0.015, T = 1.031 (compression 0.011, 1.015): the
+    elasticity: same |T|). Measured R = 0.012, T = 1.031 (compression 0.011, 1.014): the
     tensile overshoot is the SPH bar's own (an all-SPH bar: plateau +4.9 % of rho c v in
     tension, -1.5 % in compression, no artificial viscosity in tension; docs/coupling.md)."""
     pull, push = bar_pulses["tied", -1.0], bar_pulses["tied", 1.0]
@@ -186,9 +209,9 @@ def test_tied_interface_carries_tension_as_it_carries_compression(bar_pulses):
 
 
 def test_contact_interface_separates_under_tension(bar_pulses):
-    """Contact mode: compression crosses (measured R = 0.036, T = 1.017: the gate leaves
+    """Contact mode: compression crosses (measured R = 0.037, T = 1.016: the gate leaves
     the second particle row without virtual neighbours), tension opens the interface and
-    comes back as from a free end (measured R = 1.012, T = 0.002)."""
+    comes back as from a free end (measured R = 1.013, T = 0.002)."""
     push, pull = bar_pulses["contact", 1.0], bar_pulses["contact", -1.0]
     assert push["transmitted"] == pytest.approx(bar_pulses["tied", 1.0]["transmitted"],
                                                 abs=0.02)

@@ -105,8 +105,58 @@ def test_contact_sources_act_only_once_the_particle_volume_reaches_the_face():
     assert np.all(solver.acc[~reaching] == 0.0)
     assert np.all(np.abs(solver.acc[reaching]).sum(axis=1) > 0.0)
     assert np.abs(gated).sum() < np.abs(tied).sum()
-    with pytest.raises(ValueError, match="face and normal together"):
+    with pytest.raises(ValueError, match="pass normal too"):
         Sources(*args, face=face)
+    with pytest.raises(ValueError, match="pass normal too"):
+        Sources(*args, consistent=True)
+
+
+def _half_plane_with_fine_sources(consistent):
+    """Particles (spacing dx, h = 1.3 dx) right of x = 0 and sources on a 4 times finer
+    lattice left of it (the virtual particles of cells of dx / 4), all at one pressure.
+
+    Returns:
+        (first-row and second-row accelerations along x within the middle of the block,
+        the one-sided scale 2 p / rho |sum_j V_j dW/dx| of the first row, the momentum
+        balance |sum f + sum reaction| / sum |f|).
+    """
+    from dolfinx_sph.materials import MaterialTable, elastic
+    from dolfinx_sph.sph import SPHSolver, box
+
+    dx, rho, pressure = 1.0e-3, 2700.0, 1.0e8
+    material = elastic(rho, 70.0e9, 0.0)
+    real = box([0.0, 0.0], [12 * dx, 24 * dx], dx, rho, eta=1.3)
+    fine = 0.25 * dx
+    src = box([-4 * dx, 0.0], [0.0, 24 * dx], fine, rho, eta=1.3)
+    n = src.n_owned
+    sources = Sources(src.x, np.zeros((n, 2)), src.m, src.rho, np.full(n, 1.3 * dx),
+                      np.full(n, 5000.0), np.full(n, pressure),
+                      normal=np.tile([1.0, 0.0], (n, 1)), consistent=consistent)
+    solver = SPHSolver(real, MaterialTable([material]), alpha=1.0, beta=2.0)
+    solver.ps.p[:] = pressure
+    reaction = solver.compute_forces(sources=sources)
+    ps = solver.ps
+    f = ps.m[:, None] * solver.acc
+    middle = np.abs(ps.x[:, 1] - 12 * dx) < 4 * dx
+    rows = [middle & np.isclose(ps.x[:, 0], (k + 0.5) * dx) for k in (0, 1)]
+    one_sided = 2.0 * pressure / rho * 0.4504 / dx  # cubic spline, eta 1.3, first row
+    balance = np.abs(f.sum(axis=0) + reaction.sum(axis=0)).max() / np.abs(f).sum()
+    return [solver.acc[r, 0] for r in rows], one_sided, balance
+
+
+def test_consistent_sources_keep_a_uniform_stress_in_equilibrium():
+    """Sources on a finer lattice than the particles (FE cells of a quarter spacing, one
+    virtual particle each) leave the interface rows' kernel sums short: in a uniform
+    pressure the first row is drawn towards the sources and the second pushed away, by
+    4.6 % and 3.5 % of the first row's one-sided force (lattice sums). With ``consistent`` the pairs' factor
+    removes it to round-off, the reactions staying exact."""
+    (first, second), scale, balance = _half_plane_with_fine_sources(False)
+    assert np.all(np.abs(first / scale + 0.046) < 0.005)
+    assert np.all(np.abs(second / scale - 0.035) < 0.005)
+    assert balance < 1e-12
+    (first, second), scale, balance = _half_plane_with_fine_sources(True)
+    assert np.abs(np.concatenate([first, second])).max() < 1e-9 * scale
+    assert balance < 1e-12
 
 
 #: Rings resolution for the test: 5 particle layers through the wall (the paper uses

@@ -102,6 +102,9 @@ class MatchingDegreeCoupling:
 
     #: eps forced on every active facet (None: the matching degree).
     fixed_eps = None
+    #: Scale the interface particles' virtual pairs so that their kernel sums stay
+    #: consistent (Sources(consistent=True); docs/coupling.md).
+    consistent = True
     #: Where the reactions reach the mesh: "surface" (transfer points on the facets) or
     #: "volume" (N^T at the virtual particles).
     transfer = "surface"
@@ -316,10 +319,14 @@ class MatchingDegreeCoupling:
         return self._sources
 
     def _gate(self, face, normal):
-        """Sources options of the contact gate (contact mode; tied: none)."""
-        if self.mode != "contact":
-            return {}
-        return {"face": face, "normal": normal, "reach": CONTACT_REACH}
+        """Sources options: the kernel-sum consistency, and the contact gate (contact
+        mode; tied: none)."""
+        options = {}
+        if self.consistent:
+            options.update(consistent=True, normal=normal)
+        if self.mode == "contact":
+            options.update(face=face, normal=normal, reach=CONTACT_REACH)
+        return options
 
     def _send(self, sources):
         """Copies of this rank's virtual particles to every rank whose particles they may
@@ -333,11 +340,12 @@ class MatchingDegreeCoupling:
         """
         ps = self._solver.ps
         (lo, hi), h = _boxes(self.comm, ps.x[:ps.n], float(ps.h[:ps.n].max(initial=0.0)))
-        names = _SOURCE_FIELDS + (("face", "normal") if sources.face is not None else ())
+        names = _SOURCE_FIELDS + tuple(name for name in ("face", "normal")
+                                       if getattr(sources, name) is not None)
         fields = {name: getattr(sources, name) for name in names}
         received, route = send_to_boxes(self.comm, fields, 0.5 * SUPPORT * (sources.h + h.max()),
                                         lo, hi, check=False)
-        return Sources(**received, reach=sources.reach), route
+        return Sources(**received, reach=sources.reach, consistent=sources.consistent), route
 
     def kinematic_sources(self):
         """The step's virtual particles moved with the mesh: x_{n+1}, v_{n+1/2}.
@@ -660,3 +668,4 @@ class PlainHybridCoupling(MatchingDegreeCoupling):
     """
 
     fixed_eps = 1
+    consistent = False  # the original method

@@ -5,7 +5,7 @@ and benchmarks/report.py).
 plane strain is uniaxial stress and the free lateral faces carry no load: the exact
 solution is a 1-D wave). A smooth trapezoidal velocity pulse is driven into the far end of
 one half; it crosses the FE|SPH interface, where R = 0 exactly (verification.md section 1):
-any reflected wave is coupling error.
+any reflected wave is coupling error. ``wave="s"`` drives a shear pulse instead.
 
 ``hertz_impact``: an elastic ball on an elastic block, 3-D, against Hertz's impact
 (verification.md section 2): the ball of SPH particles on an FE block through one of the
@@ -30,6 +30,8 @@ from dolfinx_sph.sph import FLAG_FIXED, SPHSolver, box, shells
 #: Bar material: aluminium's density and modulus (verification.md section 1), nu = 0.
 RHO, E = 2700.0, 70.0e9
 C0 = float(np.sqrt(E / RHO))
+#: Shear wave speed of the bar material, sqrt(G / rho) with G = E / 2 (nu = 0).
+C_SHEAR = float(np.sqrt(0.5 * E / RHO))
 #: Smooth pulse: sin^2 ramps and a flat top, in spacings of the coarser side.
 RAMP, HOLD = 8.0, 6.0
 #: Particle rows of the driving wall (more than one kernel support, 2 h = 2.6 dx).
@@ -103,8 +105,8 @@ def _pulse(t, ramp, hold):
 
 def transmission_bar(ratio, *, side="fe", coupling="matching", dx=1.0e-3, speed=1.0,
                      k=1.5, beta=1.0, eta=1.3, reference=None, dt=None, width=8,
-                     ramp=RAMP, hold=HOLD, transfer=None, mode="tied",
-                     comm=MPI.COMM_WORLD):
+                     ramp=RAMP, hold=HOLD, transfer=None, mode="tied", wave="p",
+                     band=None, viscosity=None, comm=MPI.COMM_WORLD):
     """Run the bar and measure the interface reflection and transmission.
 
     Args:
@@ -130,12 +132,26 @@ def transmission_bar(ratio, *, side="fe", coupling="matching", dx=1.0e-3, speed=
         transfer: the coupling's transfer option (None: its default).
         mode: the coupling's mode, "tied" or "contact" (a tensile pulse then opens the
             interface and comes back from it as from a free end).
+        wave: "p", a longitudinal pulse (v_x, sigma_xx), or "s", a shear pulse (v_y,
+            sigma_xy) at c_s = sqrt(G / rho). The FE half's lateral faces are then rollers
+            (v_x = 0: the exact wave's); the particles' free lateral faces cannot carry
+            sigma_xy and send waves in from the edges at up to c_p once the pulse is in
+            the particles, so a shear bar must be wide (``width``) and probed in a central
+            band.
+        band: half-width of the probed central band, in spacings of the coarser side (None:
+            the whole width, less 1.9 dx at each free face of the particles).
+        viscosity: (alpha, beta) of the particles' artificial viscosity (None: the solver's
+            shock defaults; an elastic wave needs far less, see docs/coupling.md).
 
     Returns:
         dict: reflected (max |sigma| in the reflection window / incident plateau),
         transmitted (transmitted plateau / incident plateau), incident (plateau, Pa),
         expected (rho c v, Pa), wall time, steps, and the time histories.
     """
+    if wave not in ("p", "s"):
+        raise ValueError(f"transmission_bar: wave must be 'p' or 's', not {wave!r}")
+    speed_of_wave = C0 if wave == "p" else C_SHEAR
+    component = 0 if wave == "p" else 1  # of the driven velocity and of sigma_x. probed
     cell = ratio * dx
     coarse = max(cell, dx)
     ramp_len, hold_len = ramp * coarse, hold * coarse
@@ -168,8 +184,14 @@ def transmission_bar(ratio, *, side="fe", coupling="matching", dx=1.0e-3, speed=
         mesh = dolfinx.mesh.create_rectangle(comm, [[x_fe[0], 0.0], [x_fe[1], width]],
                                              [n_cells, nw], dolfinx.mesh.CellType.quadrilateral)
         tags = tag_boundary_facets(mesh, {1: lambda x: np.isclose(x[0], x_fe[0]),
-                                          2: lambda x: np.isclose(x[0], x_fe[1])})
+                                          2: lambda x: np.isclose(x[0], x_fe[1]),
+                                          3: lambda x: np.isclose(x[1], 0.0)
+                                          | np.isclose(x[1], width)})
         solid = ExplicitSolid(mesh, material, bulk_viscosity=(0.0, 0.06))
+        if wave == "s":
+            # rollers: the plane shear wave has v_x = 0 everywhere, and the constraint
+            # carries the sigma_xy that free faces could not (the FE half is then exact)
+            solid.fix(tags, 3, components=(0,))
     sph = None
     wall = np.zeros(0, dtype=np.int64)
     if use_sph:
@@ -180,11 +202,12 @@ def transmission_bar(ratio, *, side="fe", coupling="matching", dx=1.0e-3, speed=
         if side == "sph" or coupling == "sph":
             fixed = ps.x[:, 0] < x_sph[0] + WALL_ROWS * dx
             ps.flags[fixed] = FLAG_FIXED
-        sph = particle_solver(ps, table, comm=comm)
-    duration = width_pulse / C0
-    drive = lambda t: speed * sign * _pulse(C0 * t, ramp_len, hold_len)  # noqa: E731
+        av = {} if viscosity is None else dict(zip(("alpha", "beta"), viscosity))
+        sph = particle_solver(ps, table, comm=comm, **av)
+    duration = width_pulse / speed_of_wave
+    drive = lambda t: speed * sign * _pulse(speed_of_wave * t, ramp_len, hold_len)  # noqa: E731
     if use_fe and (side == "fe" or coupling == "fe"):
-        solid.fix(tags, 1, components=(0,), velocity=lambda t: (drive(t),))
+        solid.fix(tags, 1, components=(component,), velocity=lambda t: (drive(t),))
     couplings = []
     face = 2 if side == "fe" else 1
     if coupling == "master-slave":
@@ -204,7 +227,7 @@ def transmission_bar(ratio, *, side="fe", coupling="matching", dx=1.0e-3, speed=
         return np.flatnonzero(p.flags[:p.n_owned] & FLAG_FIXED)
 
     def drive_wall(t):
-        solver_particles(sph).v[wall_particles(), 0] = drive(t)
+        solver_particles(sph).v[wall_particles(), component] = drive(t)
         if hasattr(sph, "layer"):
             sph.layer.update_ghosts(["v"])  # the ghosts of the wall move with it
 
@@ -215,20 +238,22 @@ def transmission_bar(ratio, *, side="fe", coupling="matching", dx=1.0e-3, speed=
     x_inc = interface - sign * a if side == "fe" else interface - a
     x_tr = interface + a
     launch = 0.0 if not has_wall else wall_x0
-    t_end = (interface - launch + a + width_pulse) / C0 + 2 * coarse / C0
+    t_end = (interface - launch + a + width_pulse + 2 * coarse) / speed_of_wave
+    band = (0.5 * width - 1.9 * dx) if band is None else band * coarse
     history = {"t": [], "incident": [], "transmitted": []}
 
     def probe(xp):
         if use_fe and x_fe[0] <= xp <= x_fe[1]:
             xc = solid.x[solid.cells].mean(axis=1)
-            near = np.abs(xc[:, 0] - xp) <= 0.5 * cell + 1e-12 * cell
-            sig = solid.cauchy_stress()[near, 0, 0]
+            near = ((np.abs(xc[:, 0] - xp) <= 0.5 * cell + 1e-12 * cell)
+                    & (np.abs(xc[:, 1] - 0.5 * width) < max(band, 0.5 * cell)))
+            sig = solid.cauchy_stress()[near, 0, component]
             return sig.sum(), len(sig)
         p = solver_particles(sph)
         no = p.n_owned
         near = ((np.abs(p.x[:no, 0] - xp) < 0.5 * dx)
-                & (np.abs(p.x[:no, 1] - 0.5 * width) < 0.5 * width - 1.9 * dx))
-        sig = p.S[:no, 0, 0][near] - p.p[:no][near]
+                & (np.abs(p.x[:no, 1] - 0.5 * width) < band))
+        sig = p.S[:no, 0, component][near] - (p.p[:no][near] if component == 0 else 0.0)
         return sig.sum(), len(sig)
 
     def record(s):
@@ -249,14 +274,15 @@ def transmission_bar(ratio, *, side="fe", coupling="matching", dx=1.0e-3, speed=
     inc0 = np.array(history["incident"])
     tr = np.array(history["transmitted"])
     # windows: flat top at the incident probe, everything after the incident has passed
-    t_inc = (x_inc - launch) / C0 if side == "fe" else (x_inc - launch) / C0
-    hold = (t > t_inc + ramp_len / C0 + 0.2 * hold_len / C0) & \
-        (t < t_inc + (ramp_len + 0.8 * hold_len) / C0)
+    c = speed_of_wave
+    t_inc = (x_inc - launch) / c
+    hold = (t > t_inc + (ramp_len + 0.2 * hold_len) / c) & \
+        (t < t_inc + (ramp_len + 0.8 * hold_len) / c)
     plateau = float(np.mean(inc0[hold]))
-    after = t > t_inc + duration + 1.5 * coarse / C0
-    shift = (x_tr - x_inc) / C0
-    t_hold_tr = (t > t_inc + shift + ramp_len / C0 + 0.2 * hold_len / C0) & \
-        (t < t_inc + shift + (ramp_len + 0.8 * hold_len) / C0)
+    after = t > t_inc + duration + 1.5 * coarse / c
+    shift = (x_tr - x_inc) / c
+    t_hold_tr = (t > t_inc + shift + (ramp_len + 0.2 * hold_len) / c) & \
+        (t < t_inc + shift + (ramp_len + 0.8 * hold_len) / c)
     transmitted = float(np.mean(tr[t_hold_tr])) / plateau
 
     def measure(reference):
@@ -272,7 +298,7 @@ def transmission_bar(ratio, *, side="fe", coupling="matching", dx=1.0e-3, speed=
 
     reflected, inc = measure(reference)
     return {"ratio": ratio, "side": side, "coupling": coupling, "reflected": reflected,
-            "transmitted": transmitted, "incident": plateau, "expected": -RHO * C0 * speed,
+            "transmitted": transmitted, "incident": plateau, "expected": -RHO * c * speed,
             "wall_time": wall_time, "steps": steps, "history": (t, inc0, tr),
             "dt": sim.dt0, "measure": measure, "timings": dict(sim.timings),
             "coupling_time": sim.timings["coupling"],

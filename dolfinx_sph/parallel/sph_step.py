@@ -7,6 +7,7 @@ One step (the serial solver's three stages, with the ghost traffic between them)
     kick_drift(dt)          owned v and x
     refresh x, v            ghost positions and velocities; when the skin is used up:
                             rebalance (if max/mean > threshold) or migrate, new ghost plan
+                            (the force pass's x, v travel with the particles)
     update_material(dt)     owned rho, e, h, S, p, c from owned + ghost neighbours
     update rho, h, p, c, S  the ghost fields the next force pass reads
 
@@ -30,6 +31,10 @@ logger = logging.getLogger(__name__)
 
 #: Ghost fields refreshed after the drift (the kinematic pass reads them).
 MOTION_FIELDS = ("x", "v")
+#: Per-particle arrays of the solver that the layer carries through a re-plan between the
+#: force pass and the material update: the accelerations (owned) and the force pass's
+#: positions and velocities (owned and ghosts: the pair work is evaluated at them).
+CARRIED = ("acc", "x_force", "v_force")
 #: Ghost fields refreshed after the material update (the force pass reads them; e enters
 #: the artificial conductivity).
 MATERIAL_FIELDS = ("rho", "h", "e", "p", "c", "S")
@@ -62,7 +67,8 @@ class DistributedSPH:
         self.comm = comm
         n = particles.n_owned
         fields = {name: arr[:n] for name, arr in particles.fields().items()}
-        fields["acc"] = np.zeros((n, particles.dim))
+        for name in CARRIED:
+            fields[name] = np.zeros((n, particles.dim))
         sort = functools.partial(_cell_order, skin_factor=skin_factor) if reorder else None
         self.layer = DistributedParticles(comm, fields, support=SUPPORT,
                                           skin_factor=skin_factor, threshold=threshold,
@@ -111,12 +117,17 @@ class DistributedSPH:
         """Owned v and x, then the ghost positions and velocities (collective)."""
         solver = self.solver
         solver.kick_drift(dt, dt_kick=dt_kick)
+        no = self.layer.n_owned
+        x_force, v_force = solver.force_state()
         self.layer.owned("acc")[:] = solver.acc
+        self.layer.owned("x_force")[:] = x_force[:no]
+        self.layer.owned("v_force")[:] = v_force[:no]
         self._rebuilt = self.layer.refresh(MOTION_FIELDS)
         if self._rebuilt:
             solver.ps.set_fields(self.layer.fields, n_owned=self.layer.n_owned)
             self.layer.adopt(self._storage())
             solver.invalidate_neighbours()
+            solver.set_force_state(self.layer.fields["x_force"], self.layer.fields["v_force"])
 
     def update_material(self, dt, *, sources=None):
         """Owned rho, e, h, S, p, c, then the ghosts' material fields (collective)."""
@@ -158,8 +169,8 @@ class DistributedSPH:
         return self.layer.gather(names, root=root)
 
     def _storage(self):
-        """The ParticleSet's arrays plus the carried accelerations, as the layer's storage."""
-        return dict(self.solver.ps.fields(), acc=self.layer.fields["acc"])
+        """The ParticleSet's arrays plus the carried solver arrays, as the layer's storage."""
+        return dict(self.solver.ps.fields(), **{name: self.layer.fields[name] for name in CARRIED})
 
 
 def _cell_order(x, h, *, skin_factor):

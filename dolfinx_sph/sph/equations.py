@@ -510,6 +510,25 @@ def moment_matrix(kind, dim, n, offsets, indices, x, m, rho, h, out):
                     out[i, a, b] += vol * (x[j, a] - x[i, a]) * F * (x[i, b] - x[j, b])
 
 
+@njit(parallel=True, cache=True)
+def gradient_sums(kind, dim, rows, offsets, indices, xq, hq, xn, mn, rhon, hn, out):
+    """out[r] += sum_j (m_j/rho_j) grad_i W_ij for query i = rows[r] over its listed
+    neighbours j (the kernel's zeroth-order consistency: zero inside a body)."""
+    norm = kernel_norm(kind, dim)
+    for r in prange(rows.shape[0]):
+        i = rows[r]
+        for k in range(offsets[i], offsets[i + 1]):
+            j = indices[k]
+            r2 = 0.0
+            for a in range(dim):
+                r2 += (xq[i, a] - xn[j, a]) ** 2
+            hij = 0.5 * (hq[i] + hn[j])
+            F = norm / hij ** (dim + 2) * dshape_over_q(kind, dim, math.sqrt(r2) / hij)
+            vol = mn[j] / rhon[j]
+            for a in range(dim):
+                out[r, a] += vol * F * (xq[i, a] - xn[j, a])
+
+
 def summation_density(kind, dim, n, offsets, indices, x, m, h, out):
     """out[i] = sum_j m_j W_ij including the self term, for i < n."""
     out[:n] = m[:n] * kernel_norm(kind, dim) / h[:n] ** dim * shape(kind, dim, 0.0)

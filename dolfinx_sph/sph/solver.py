@@ -24,8 +24,8 @@ import numpy as np
 
 from ..materials import eos_update, update_points
 from ..materials.layout import KIND_STRENGTH, P_G, P_RHO0, STRENGTH_NONE
-from .equations import (artificial_stress, density_sum, force_pass, material_pass,
-                        stress_over_rho2, summation_density)
+from .equations import (artificial_stress, density_sum, force_pass, gradient_sums,
+                        material_pass, stress_over_rho2, summation_density)
 from .kernels import SUPPORT, kernel_code, shape
 from .neighbours import VerletList, cell_sort_order, cross_pairs, neighbour_pairs
 from .particles import FLAG_FIXED
@@ -42,6 +42,10 @@ DEFAULT_ALPHA = 1.0
 DEFAULT_BETA = 2.0
 #: Two particles of different bodies closer than this fraction of dx at start overlap.
 OVERLAP_FRACTION = 0.5
+#: Bounds of the factor on a particle's source pairs that makes its kernel sum consistent
+#: (Sources(consistent=True)): a particle at the edge of the sources' reach, with only a
+#: tail of their kernels, must not get a large factor from a ratio of small sums.
+CONSISTENCY_BOUNDS = (0.5, 2.0)
 
 
 class ArtificialStress:
@@ -75,17 +79,27 @@ class Sources:
             own half of the step's pair work, which a real particle in their place would
             have taken as internal energy (a coupling gives it to the body the sources
             stand for).
-        face, normal: (Ns, dim) a point of the body surface each source lies behind and
-            its outward unit normal, for contact: a particle then pairs with a source only
-            while its own volume reaches that surface, its height (x_i - face) . normal
-            below ``reach`` times its reference spacing (m_i / rho0_i)^(1/dim). Without
-            them every pair within the kernel support acts (tied). A zero normal never
-            gates.
+        normal: (Ns, dim) outward unit normal of the body surface each source lies
+            behind (for ``face`` and ``consistent``).
+        face: (Ns, dim) a point of that surface, for contact: a particle then pairs with a
+            source only while its own volume reaches the surface, its height
+            (x_i - face) . normal below ``reach`` times its reference spacing
+            (m_i / rho0_i)^(1/dim). Without it every pair within the kernel support acts
+            (tied). A zero normal never gates.
         reach: see face (a coupling's contact reach, e.g. one half).
+        consistent: scale each particle's source pairs by the factor lambda_i that makes
+            the normal part of its kernel sum vanish: with g_real, g_src the sums
+            sum_j V_j grad_i W_ij over its particle and its source neighbours and n_i the
+            mean normal of its sources, lambda_i = -(g_real . n_i) / (g_src . n_i), within
+            CONSISTENCY_BOUNDS. A uniform stress is then an equilibrium of the interface
+            particles also when the sources sample the body on a finer lattice than the
+            particles (FE cells finer than the spacing: 1 source per cell); on matching
+            lattices lambda_i = 1. The factor scales the pair on both sides, so momentum
+            and the pair work stay exact. Needs ``normal``.
     """
 
     def __init__(self, x, v, m, rho, h, c, p, S=None, *, want_energy=False, face=None,
-                 normal=None, reach=0.5):
+                 normal=None, reach=0.5, consistent=False):
         self.x = np.ascontiguousarray(x, dtype=np.float64)
         n, dim = self.x.shape
         self.v = np.ascontiguousarray(v, dtype=np.float64).reshape(n, dim)
@@ -101,12 +115,14 @@ class Sources:
         #: The Sources of the last force pass that these are the moved copy of (same
         #: sources, same order), or None: with it the pair work is exact.
         self.previous = None
-        if (face is None) != (normal is None):
-            raise ValueError("Sources: pass face and normal together (contact) or neither")
+        if normal is None and (face is not None or consistent):
+            raise ValueError("Sources: face (contact) and consistent need the normal of "
+                             "the surface behind each source: pass normal too")
         self.face = None if face is None else np.ascontiguousarray(face, dtype=np.float64)
         self.normal = (None if normal is None
                        else np.ascontiguousarray(normal, dtype=np.float64))
         self.reach = float(reach)
+        self.consistent = bool(consistent)
         if n and ((self.m <= 0).any() or (self.rho <= 0).any() or (self.h <= 0).any()):
             raise ValueError("Sources: every source needs m > 0, rho > 0 and h > 0")
 
@@ -181,7 +197,6 @@ class SPHSolver:
         self._x_old = None
         self._force_sources = None
         self._v_old = None
-        self._gid_old = None
         self._images_old = None
         self._old_valid = False
         self._dt_kick = 0.0
@@ -301,7 +316,6 @@ class SPHSolver:
             self._image_forces(self._images_old, use_R, nexp, inv_wdp)
         self._x_old = ps.x.copy()
         self._v_old = ps.v.copy()
-        self._gid_old = ps.gid  # set_fields and permute replace the array, never modify it
         self._old_valid = True
         self.timings["forces"] += time.perf_counter() - t0
         return reaction
@@ -355,21 +369,74 @@ class SPHSolver:
         # owned <- sources
         off, ind = cross_pairs(ps.x[:no], ps.h[:no], s.x[:, :dim], s.h)
         off, ind = self._contact_gate(off, ind, ps.x, s, True)
+        scale = self._source_scale(ps.x, off, ind, s, s.x[:, :dim])
+        acc = self.acc if scale is None else np.zeros_like(self.acc)
+        xsph = self._xsph if scale is None else np.zeros_like(self._xsph)
         force_pass(self.kernel, dim, no, off, ind,
                    ps.x, ps.v, ps.m, ps.rho, ps.h, ps.c, self._P, self._R, ps.e, ps.p,
                    s.x, s.v, s.m, s.rho, s.h, s.c, Ps, Rs, s.e, s.p,
                    self.alpha, self.beta, use_R, nexp, inv_wdp, self.xsph, 0.0,
-                   self.acc, self._de, self._xsph, True, False)
-        # sources <- owned (reaction)
+                   acc, self._de, xsph, True, False)
+        if scale is not None:
+            self.acc += scale[:, None] * acc
+            if self.xsph > 0.0:
+                self._xsph += scale[:, None] * xsph
+        # sources <- owned (reaction): the factor of particle j scales its mass in the pair
         off, ind = cross_pairs(s.x[:, :dim], s.h, ps.x[:no], ps.h[:no])
         off, ind = self._contact_gate(off, ind, ps.x, s, False)
         force = np.zeros((len(s), dim))
         force_pass(self.kernel, dim, len(s), off, ind,
                    s.x, s.v, s.m, s.rho, s.h, s.c, Ps, Rs, s.e, s.p,
-                   ps.x, ps.v, ps.m, ps.rho, ps.h, ps.c, self._P, self._R, ps.e, ps.p,
+                   ps.x, ps.v, self._scaled_masses(scale), ps.rho, ps.h, ps.c, self._P,
+                   self._R, ps.e, ps.p,
                    self.alpha, self.beta, use_R, nexp, inv_wdp, 0.0, 0.0,
                    force, np.zeros(1), np.zeros((1, dim)), False, True)
         return force
+
+    def _source_scale(self, x, off, ind, s, xs):
+        """Factor lambda_i of each owned particle's source pairs (Sources.consistent), or
+        None (all 1).
+
+        Args:
+            x: positions of the particles (owned and ghosts) the pairs are evaluated at.
+            off, ind: the (gated) pairs of the owned particles with the sources.
+            s, xs: the Sources and the source positions of the pairs.
+        """
+        if not s.consistent or len(ind) == 0:
+            return None
+        ps = self.ps
+        dim = ps.dim
+        counts = np.diff(off)
+        rows = np.flatnonzero(counts > 0)
+        g_real = np.zeros((len(rows), dim))
+        g_src = np.zeros((len(rows), dim))
+        nb = self.neighbours
+        gradient_sums(self.kernel, dim, rows, nb.offsets, nb.indices, x, ps.h, x, ps.m,
+                      ps.rho, ps.h, g_real)
+        gradient_sums(self.kernel, dim, rows, off, ind, x, ps.h, xs, s.m, s.rho, s.h, g_src)
+        # the mean normal of each particle's sources: along it the sources stand in for the
+        # body (across it, e.g. at a free lateral face, the particles' own sums are short
+        # of neighbours as any free surface is, which is not the sources' to mend)
+        pair_rows = np.repeat(np.arange(len(counts)), counts)
+        normal = np.stack([np.bincount(pair_rows, weights=s.normal[ind, d],
+                                       minlength=len(counts))[rows] for d in range(dim)],
+                          axis=1)
+        real_n = np.einsum("rd,rd->r", g_real, normal)
+        src_n = np.einsum("rd,rd->r", g_src, normal)
+        scale = np.ones(ps.n_owned)
+        # a particle whose sources pull along the surface only (level with it) keeps 1
+        some = np.abs(src_n) > 1e-6 * np.sqrt(np.einsum("rd,rd->r", g_src, g_src)
+                                              * np.einsum("rd,rd->r", normal, normal))
+        scale[rows[some]] = np.clip(-real_n[some] / src_n[some], *CONSISTENCY_BOUNDS)
+        return scale
+
+    def _scaled_masses(self, scale):
+        """The particles' masses with the owned ones times ``scale`` (None: unscaled)."""
+        if scale is None:
+            return self.ps.m
+        m = self.ps.m.copy()
+        m[: self.ps.n_owned] *= scale
+        return m
 
     def _contact_gate(self, off, ind, x, s, particle_rows):
         """The pairs (off, ind) of cross_pairs that act: all of them, or with ``s.face``
@@ -431,28 +498,32 @@ class SPHSolver:
         self._dt_kick = dt_kick
         self.time += dt
 
-    def _restore_force_state(self):
-        """Old positions, velocities and P, R after the particles were replaced.
+    def force_state(self):
+        """Positions and velocities of the last force pass, (n, dim) each (owned then
+        ghosts), or None before it or after the material update that consumed it."""
+        return None if self._x_old is None else (self._x_old, self._v_old)
 
-        After an MPI re-plan (or any set_fields) the particles are matched by global id;
-        a particle absent at the force pass (none in serial) takes its current state.
+    def set_force_state(self, x, v):
+        """Give the force pass's positions and velocities of the current particles, after
+        they were replaced between the force pass and the material update (an MPI re-plan
+        carries them with the particles, ghosts included; a state matched from this rank's
+        old particles would miss those that arrived from other ranks).
+
+        Args:
+            x, v: (n, dim) arrays in the current order of ``ps`` (owned then ghosts).
         """
         ps = self.ps
-        sorter = np.argsort(self._gid_old, kind="stable")
-        pos = np.searchsorted(self._gid_old, ps.gid, sorter=sorter)
-        pos = np.minimum(pos, sorter.shape[0] - 1)
-        src = sorter[pos]
-        found = self._gid_old[src] == ps.gid
-        x_old = ps.x.copy()
-        v_old = ps.v.copy()
-        x_old[found] = self._x_old[src[found]]
-        v_old[found] = self._v_old[src[found]]
-        missing = int((~found).sum())
-        if missing:
-            logger.debug("SPHSolver: %d particles had no force-pass state; using the "
-                         "current one for their pair work", missing)
-        self._x_old, self._v_old = x_old, v_old
+        x = np.array(x, dtype=np.float64)
+        v = np.array(v, dtype=np.float64)
+        if x.shape != ps.x.shape or v.shape != ps.v.shape:
+            raise ValueError(f"SPHSolver.set_force_state: x and v must have the shape "
+                             f"{ps.x.shape} of the particles' positions; got {x.shape}, "
+                             f"{v.shape}")
+        self._x_old, self._v_old = x, v
+        self._update_neighbours(True)  # the list over the new particles
         self._stress_terms()  # rho, p, S are still those of the force pass
+        if self.symmetry:
+            self._images_old = self._images(self._x_old, self._v_old)
         self._old_valid = True
 
     def _material_pass(self, offsets, indices, inv_wdp):
@@ -488,11 +559,19 @@ class SPHSolver:
         gate = old if xs is not s.x else s
         off, ind = cross_pairs(x_p[:no], ps.h[:no], xs[:, :dim], s.h)
         off, ind = self._contact_gate(off, ind, x_p, gate, True)
+        # the force pass's factors when paired with it (same positions, masses, densities)
+        scale = self._source_scale(x_p, off, ind, s, xs[:, :dim])
+        out = ((self._work, self._work_dev, self._L, self._drho) if scale is None else
+               tuple(np.zeros_like(a) for a in (self._work, self._work_dev, self._L,
+                                                 self._drho)))
         material_pass(self.kernel, dim, no, off, ind,
                       x_p, ps.v, ps.h, self._v_old, ps.rho, ps.c, self._P, self._R, ps.p,
                       xs, s.v, s.m, s.rho, s.h, vs_old, s.c,
                       True, self.has_strength, self.alpha, self.beta, use_R, nexp, inv_wdp,
-                      self._work, self._work_dev, self._L, self._drho, True)
+                      *out, True)
+        if scale is not None:
+            for total, part in zip((self._work, self._work_dev, self._L, self._drho), out):
+                total += scale.reshape((-1,) + (1,) * (part.ndim - 1)) * part
         if s.energy is not None:
             # the same pairs seen from the sources (their stress, the particles' motion)
             Ps, Rs = self._source_arrays(s, use_R, eps)
@@ -501,7 +580,8 @@ class SPHSolver:
             ns = len(s)
             material_pass(self.kernel, dim, ns, off, ind,
                           xs, s.v, s.h, vs_old, s.rho, s.c, Ps, Rs, s.p,
-                          x_p, ps.v, ps.m, ps.rho, ps.h, self._v_old, ps.c,
+                          x_p, ps.v, self._scaled_masses(scale), ps.rho, ps.h, self._v_old,
+                          ps.c,
                           True, False, self.alpha, self.beta, use_R, nexp, inv_wdp,
                           s.energy, np.zeros(ns), np.zeros((ns, 3, 3)), np.zeros(ns), False)
             s.energy *= self._dt_kick  # over the same interval as the particles' e
@@ -540,12 +620,9 @@ class SPHSolver:
         t0 = time.perf_counter()
         inv_wdp = self._inv_wdp()
         if not (self._old_valid and self._x_old.shape[0] == ps.n):
-            # particles were replaced since the force pass (MPI re-plan): new list, and
-            # the force-pass state matched by global id
-            self._update_neighbours(True)
-            self._restore_force_state()
-            if self.symmetry:
-                self._images_old = self._images(self._x_old, self._v_old)
+            raise RuntimeError("SPHSolver.update_material: the particles were replaced "
+                               "after the force pass; give their force-pass positions and "
+                               "velocities with set_force_state() first")
         nb = self.neighbours
         self._material_pass(nb.offsets, nb.indices, inv_wdp)
         if self.symmetry:
