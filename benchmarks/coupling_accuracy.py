@@ -22,7 +22,7 @@ against resolution and against wall time) to ``docs/report/`` or ``--output``; t
 line printed is one JSON object with the finest resolution's errors, wall times and
 coupling shares per method.
 
-Run (serial: master-slave and the penalty contact are serial):
+Run (serially, as the published figures were):
     /usr/bin/python3 benchmarks/coupling_accuracy.py            # about 10 minutes
     /usr/bin/python3 benchmarks/coupling_accuracy.py --quick    # two resolutions, a minute
 """

@@ -4,13 +4,9 @@ FE-only penalty contact (issue 4: contact time and peak force within 15 %)."""
 
 import numpy as np
 import pytest
-from mpi4py import MPI
 
 from dolfinx_sph.coupling.problems import HERTZ_SPEED, hertz_impact, hertz_reference
 
-COMM = MPI.COMM_WORLD
-serial_only = pytest.mark.skipif(COMM.size > 1, reason="master-slave and the penalty "
-                                 "contact are serial")
 #: Test resolutions: particles (FE ball: cells) across the diameter. The contact radius is
 #: 0.95 mm, the spacing 0.83 mm at 12 and the FE cell 0.63 mm at 16.
 N_PARTICLES, N_FE = 12, 16
@@ -54,7 +50,6 @@ def test_matching_degree_ball_on_block(record_property):
     assert np.isfinite(r["history"][1]).all()
 
 
-@serial_only
 def test_master_slave_ball_on_block(record_property):
     """Measured (n = 12): t_c 2.6 % long, F_max 4.5 % low."""
     r = hertz_impact("master-slave", N_PARTICLES)
@@ -62,7 +57,6 @@ def test_master_slave_ball_on_block(record_property):
     assert r["penetrations"] == 0
 
 
-@serial_only
 def test_fe_ball_on_block_with_penalty_contact(record_property):
     """Measured (n = 16): t_c 8.2 % long, F_max 8.4 % low."""
     r = hertz_impact("fe-penalty", N_FE)
@@ -74,6 +68,5 @@ def test_bad_input():
         hertz_impact("penalty", 8)
     with pytest.raises(ValueError, match="at least 2"):
         hertz_impact("matching", 0)
-    if COMM.size == 1:
-        with pytest.raises(ValueError, match="multiple of 4"):
-            hertz_impact("fe-penalty", 10)
+    with pytest.raises(ValueError, match="multiple of 4"):
+        hertz_impact("fe-penalty", 10)

@@ -13,17 +13,18 @@ from dolfinx_sph.coupling.problems import block_and_particles
 from dolfinx_sph.materials import MaterialTable, elastic
 from dolfinx_sph.sph import SPHSolver, box
 
-serial = pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="the contact is serial so far")
+#: These tests read one rank's arrays; test_contact_on_ranks_matches_serial covers MPI.
+serial = pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="figures from one rank's arrays")
 
 RHO, E, NU = 2700.0, 70e9, 0.33  # aluminium, verification.md section 2
 SIZE = 0.01  # FE block edge, m
 
 
-def particle_scene(*, n=4, ratio=6.0, speed=100.0):
+def particle_scene(*, n=4, ratio=6.0, speed=100.0, comm=MPI.COMM_WORLD):
     """FE block [0, SIZE]^2 (n x n quads, right face tag 2) and a particle block (spacing
     cell size / ratio) from half a spacing to its right, moving at -speed."""
     return block_and_particles(size=SIZE, n=n, ratio=ratio, speed=speed,
-                               material=elastic(RHO, E, NU))
+                               material=elastic(RHO, E, NU), comm=comm)
 
 
 def _push_back_figures(solid, sph, tags, tag, t_end):
@@ -96,7 +97,7 @@ def test_particles_pushed_back_from_3d_facets(cell, record_property):
     _assert_pushed_back(solid, worst)
 
 
-def two_bars(length, cells, width_cells):
+def two_bars(length, cells, width_cells, comm=MPI.COMM_WORLD):
     """Two identical bars [0, L] and [L, 2L] of one quad mesh, touching with separate nodes;
     tags 1 / 2 on the touching faces of bar 1 / 2, 3 on the lateral faces."""
     h = length / cells
@@ -112,9 +113,9 @@ def two_bars(length, cells, width_cells):
             for i in range(cells):
                 v = base + j * row + i
                 quads.append([v, v + 1, v + row, v + row + 1])
-    if MPI.COMM_WORLD.rank:
+    if comm.rank:
         nodes, quads = np.zeros((0, 2)), np.zeros((0, 4))
-    mesh = create_mesh(MPI.COMM_WORLD, quads, nodes, "quadrilateral")
+    mesh = create_mesh(comm, quads, nodes, "quadrilateral")
     tdim = mesh.topology.dim
     mesh.topology.create_connectivity(tdim - 1, tdim)
     # which bar a facet at x = L belongs to: the side its cell lies on
@@ -188,6 +189,53 @@ def test_two_bars_exchange_velocities(kind, record_property):
         drift = abs(sim.energy()["total"] - e0) / e0
         record_property("energy_drift", drift)
         assert drift < 0.01
+
+
+def _bars_in_contact(kind, comm):
+    """The two bars of test_two_bars_exchange_velocities (coarser) on ``comm``."""
+    length, cells, v = 0.05, 40, 10.0
+    mesh, tags = two_bars(length, cells, 2, comm)
+    solid = ExplicitSolid(mesh, elastic(RHO, E, NU))
+    solid.fix(tags, 3, components=(1,))
+    solid.set_initial_velocity(lambda x: np.outer([0.5 * v, 0.0], x[0] < length)
+                               - np.outer([0.5 * v, 0.0], x[0] >= length))
+    return solid, None, kind(solid, tags, 1, 2), 2.2 * length / 5000.0
+
+
+def _particles_on_block(kind, comm):
+    solid, sph, tags = particle_scene(speed=300.0, comm=comm)
+    return solid, sph, MasterSlaveCoupling(solid, sph, tags, 2), SIZE / 24 / 300.0 + 2e-6
+
+
+@pytest.mark.parametrize("make, kind", [(_particles_on_block, MasterSlaveCoupling),
+                                        (_bars_in_contact, FacetContact),
+                                        (_bars_in_contact, PenaltyFacetContact)],
+                         ids=["master-slave", "facet", "penalty"])
+def test_contact_on_ranks_matches_serial(make, kind):
+    """The contacts on all ranks of the run against the same scene on one (each rank runs
+    it alone): every rank sweeps the same gathered surface and slaves in global-id order,
+    so the per-step penetration counts are equal and the momentum and energy agree to
+    round-off (on one rank the test compares serial with serial)."""
+    runs = []
+    for comm in (MPI.COMM_SELF, MPI.COMM_WORLD):
+        solid, sph, contact, t_end = make(kind, comm)
+        sim = Simulation(solid=solid, particles=sph, couplings=[contact])
+        history = []
+
+        def record(s):
+            d = contact.diagnostics
+            history.append([d["penetrations"], *s.momentum(), s.energy()["total"]])
+
+        sim.run(t_end, callback=record)
+        runs.append(np.array(history, dtype=np.float64))
+    serial, parallel = runs
+    assert serial.shape == parallel.shape
+    assert serial[:, 0].max() > 0  # the bodies did touch
+    assert np.array_equal(serial[:, 0], parallel[:, 0])
+    momentum, energy = slice(1, -1), -1
+    difference = np.abs(parallel - serial).max(axis=0)
+    assert difference[momentum].max() <= 1e-10 * np.abs(serial[:, momentum]).max()
+    assert difference[energy] <= 1e-10 * np.abs(serial[:, energy]).max()
 
 
 @serial

@@ -118,6 +118,10 @@ class MatchingDegreeCoupling:
                              f"{VIRTUAL_DENSITIES}: pass 'cell' (default) or 'particles' "
                              "(for gases or detonation products against a dense solid)")
         self.virtual_density = virtual_density
+        # with the particles' density the virtual volumes m / rho are not the cells' (a gas
+        # against steel: rho_steel / rho_gas times larger), so their kernel sums say
+        # nothing about the interface's consistency: the factor would only weaken it
+        self.consistent = self.consistent and virtual_density == "cell"
         if transfer is not None:
             _check_transfer(transfer)
             self.transfer = transfer

@@ -112,7 +112,7 @@ def transmission_bar(ratio, *, side="fe", coupling="matching", dx=1.0e-3, speed=
     Args:
         ratio: FE cell size over particle spacing, L / dx.
         side: "fe" or "sph": the half the pulse is launched in.
-        coupling: "matching", "hybrid" (eps = 1), "master-slave" (serial; the
+        coupling: "matching", "hybrid" (eps = 1), "master-slave" (the
             particles as slaves of the facets: compression only), or "fe"/"sph" for the
             bar made of one method only (the interface becomes a plain section).
         dx: particle spacing, m.
@@ -422,9 +422,6 @@ def _hertz_fe_ball(n, radius, speed, gap, comm):
     if n % 4:
         raise ValueError(f"hertz_impact: n = {n} cells across gives the O-grid ball no node "
                          "at its pole (the contact point); use a multiple of 4")
-    if comm.size > 1:
-        raise NotImplementedError("hertz_impact('fe-penalty'): PenaltyFacetContact is "
-                                  "serial; run it on one rank")
     cell = 2.0 * radius / n
     centre = np.array([0.0, radius + gap, 0.0])
     ball_x, ball_cells = shapes.ball_geometry(centre, radius, n)
@@ -476,8 +473,7 @@ def hertz_impact(method, n, *, speed=HERTZ_SPEED, radius=HERTZ_RADIUS, ratio=1.0
         speed, radius: impact speed, m/s, and ball radius, m.
         ratio: block cell size over particle spacing (coupled methods).
         run: run length over t_c(Hertz).
-        comm: communicator; the matching and plain-hybrid runs also run on several ranks
-            (particles in a DistributedSPH), master-slave and fe-penalty are serial.
+        comm: communicator (on several ranks the particles are a DistributedSPH).
         distributed: see :func:`particle_solver`.
 
     Returns:
@@ -492,7 +488,6 @@ def hertz_impact(method, n, *, speed=HERTZ_SPEED, radius=HERTZ_RADIUS, ratio=1.0
     Raises:
         ValueError: an unknown method, n below 2, or n not a multiple of 4 for
             "fe-penalty".
-        NotImplementedError: master-slave or fe-penalty on several ranks.
     """
     if method not in HERTZ_METHODS:
         raise ValueError(f"hertz_impact: method = {method!r} is not one of {HERTZ_METHODS}")
@@ -510,9 +505,6 @@ def hertz_impact(method, n, *, speed=HERTZ_SPEED, radius=HERTZ_RADIUS, ratio=1.0
         def ball_momentum():
             return comm.allreduce(float(np.sum(solid.mass[ball] * solid.v[ball, 1])))
     else:
-        if method == "master-slave" and comm.size > 1:
-            raise NotImplementedError("hertz_impact('master-slave'): MasterSlaveCoupling is "
-                                      "serial; run it on one rank")
         spacing = 2.0 * radius / n
         ps = shells(np.zeros(3), 0.0, radius, spacing, material.rho0, axis=1,
                     velocity=[0.0, -speed, 0.0])

@@ -5,12 +5,17 @@ particle, or a node of the slave facets of the solid) found behind a master face
 the body, is moved back onto the facet by a normal impulse J that is applied as -J to the
 facet's nodes with the facet shape functions: momentum is conserved to round-off and the
 contact is frictionless (docs/coupling.md, "Master-slave contact").
+
+On several ranks every rank gathers the master surface's nodes (:class:`ContactNodes`) and
+the slaves near it, runs the same sweeps on the same data (slaves in global-id order, so
+one rank gives the same result as many) and writes the result into its own copies.
 """
 
 import logging
 import math
 
 import numpy as np
+from mpi4py import MPI
 from numba import njit
 
 from dolfinx_sph.coupling.kernels import projection_coordinates
@@ -186,43 +191,116 @@ FACET_SIMPLICES = {2: np.array([[0, 1]]), 3: np.array([[0, 1, 2]]),
                    4: np.array([[0, 1, 3], [0, 3, 2]])}
 
 
-class _SlaveContact:
-    """Slave points of given arrays against the tagged master facets of a solid."""
+class ContactNodes:
+    """Nodes of a solid, by global index, that every rank sees with the same values: the
+    nodes of a contact surface, whose correction every rank computes alike.
 
-    def __init__(self, solid, facet_tags, master_tags):
-        if solid.comm.size > 1:
-            raise NotImplementedError("master-slave contact runs on one rank only so far: run "
-                                      "contact scenes serially")
+    Args:
+        solid: The :class:`~dolfinx_sph.fe.ExplicitSolid`.
+        local: Local node indices (owned or ghost) on this rank; the set is their union
+            over the ranks.
+
+    Attributes:
+        gid: (N,) sorted global indices of the set's nodes.
+        local: (N,) each node's local index on this rank, -1 where the rank has no copy.
+        owned: (N,) bool: this rank owns the node (exactly one rank does).
+    """
+
+    def __init__(self, solid, local):
+        self.comm = solid.comm
+        self._node_gid = solid.V.dofmap.index_map.local_to_global(
+            np.arange(solid.num_nodes, dtype=np.int32)).astype(np.int64)
+        mine = self._node_gid[np.asarray(local, dtype=np.int64)]
+        self.gid = np.unique(np.concatenate(self.comm.allgather(mine)))
+        order = np.argsort(self._node_gid)
+        pos = np.minimum(np.searchsorted(self._node_gid, self.gid, sorter=order),
+                         max(len(order) - 1, 0))
+        found = self._node_gid[order[pos]] == self.gid
+        self.local = np.where(found, order[pos], -1)
+        self.owned = found & (self.local < solid.num_owned_nodes)
+
+    def index(self, local):
+        """Positions in the set of the given local nodes of this rank."""
+        return np.searchsorted(self.gid, self._node_gid[np.asarray(local, dtype=np.int64)])
+
+    def gather(self, values):
+        """(N, ...) values of the set's nodes from their owners (collective).
+
+        Args:
+            values: (num_nodes, ...) local nodal array (owned then ghost).
+        """
+        values = np.asarray(values, dtype=np.float64)
+        out = np.zeros((len(self.gid),) + values.shape[1:])
+        out[self.owned] = values[self.local[self.owned]]
+        if self.comm.size > 1:
+            self.comm.Allreduce(MPI.IN_PLACE, out, op=MPI.SUM)
+        return out
+
+    def scatter(self, set_values, values):
+        """Write (N, ...) set values into every local copy (owned and ghost) of the nodes."""
+        here = self.local >= 0
+        values[self.local[here]] = set_values[here]
+
+
+def _gathered_facets(surface, nodes):
+    """Every rank's master facets (rank order, as ``surface.geometry``) in set positions."""
+    mine = nodes.index(surface.facet_nodes.ravel()).reshape(surface.facet_nodes.shape)
+    return np.ascontiguousarray(np.vstack(surface.comm.allgather(mine)))
+
+
+class _SlaveContact:
+    """Slave points against the tagged master facets of a solid, on any number of ranks.
+
+    Every rank holds the whole master surface and every slave near it, and runs the same
+    sweeps on the same data (slaves in global-id order), so all ranks reach the same result
+    and write it back into their own copies.
+    """
+
+    def __init__(self, solid, facet_tags, master_tags, slave_nodes=()):
         self.solid = solid
         self.surface = CouplingSurface(solid, facet_tags, master_tags)
-        facet_nodes = self.surface.facet_nodes
-        split = FACET_SIMPLICES[facet_nodes.shape[1]]
-        self._simplices = np.ascontiguousarray(facet_nodes[:, split].reshape(-1, split.shape[1]))
-        self._simplex_facet = np.repeat(np.arange(len(facet_nodes)), len(split))
+        slave_nodes = np.asarray(slave_nodes, dtype=np.int64)
+        self.nodes = ContactNodes(solid, np.concatenate([self.surface.facet_nodes.ravel(),
+                                                         slave_nodes]))
+        facets = _gathered_facets(self.surface, self.nodes)
+        split = FACET_SIMPLICES[facets.shape[1]]
+        self._simplices = np.ascontiguousarray(facets[:, split].reshape(-1, split.shape[1]))
+        self._simplex_facet = np.repeat(np.arange(len(facets)), len(split))
+        self._mass = self.nodes.gather(solid.mass)
+        #: positions in the node set of the slave nodes of all ranks (sorted)
+        self._slave_index = np.unique(np.concatenate(
+            solid.comm.allgather(self.nodes.index(slave_nodes))))
         self.diagnostics = {}
 
-    def _slaves(self):
-        """(x, v, m, slave indices, own master node per slave) of the slave points."""
+    def _slaves(self, xm, vm, depth):
+        """Slave points for one sweep, given the set's nodal x and v and the largest depth
+        a slave may be found at behind a facet.
+
+        Returns:
+            (x, v, m, slave indices, own master node per slave or -1, write_back), where
+            ``write_back(x, v)`` returns the swept slaves to their owners.
+        """
         raise NotImplementedError
 
     def _sweep(self, dt, apply):
+        """One sweep (collective): (count, impulse), the same on every rank."""
         solid = self.solid
-        x, v, m, slaves, own = self._slaves()
         _, size, _, normal = self.surface.geometry(solid.x)
-        return push_back(x, v, m, slaves, own, solid.x, solid.v, solid.mass, self._simplices,
-                         self._simplex_facet, normal, size, dt, apply)
+        xm, vm = self.nodes.gather(solid.x), self.nodes.gather(solid.v)
+        xs, vs, ms, slaves, own, write_back = self._slaves(xm, vm,
+                                                           float(size.max(initial=0.0)))
+        count, impulse = push_back(xs, vs, ms, slaves, own, xm, vm, self._mass,
+                                   self._simplices, self._simplex_facet, normal, size, dt,
+                                   apply)
+        if apply and count:
+            self.nodes.scatter(xm, solid.x)
+            self.nodes.scatter(vm, solid.v)
+            write_back(xs, vs)
+        return count, impulse
 
     def penetrations(self):
         """Number of slave points behind a master facet (within one facet size)."""
         return self._sweep(1.0, False)[0]
-
-    def _sweep_of(self, x, slaves):
-        """Count of the given nodes of the solid behind the master facets (no change)."""
-        solid = self.solid
-        _, size, _, normal = self.surface.geometry(solid.x)
-        return push_back(x, solid.v, solid.mass, slaves, slaves, solid.x, solid.v,
-                         solid.mass, self._simplices, self._simplex_facet, normal, size,
-                         1.0, False)[0]
 
     def correct(self, dt):
         """Push the penetrated slaves back onto the master facets (after the drift).
@@ -239,7 +317,7 @@ class _SlaveContact:
             impulse += j
             sweeps += 1
         remaining = self.penetrations() if count else 0
-        if remaining:
+        if remaining and self.solid.comm.rank == 0:
             logger.warning("%d slaves still behind master facets after %d sweeps at t = %.4e s",
                            remaining, sweeps, self.solid.t)
         self.diagnostics = {"penetrations": before, "sweeps": sweeps, "remaining": remaining,
@@ -251,29 +329,63 @@ class MasterSlaveCoupling(_SlaveContact):
 
     No force passes between particles and mesh; a particle found behind a tagged facet
     after the drift is pushed back onto it by a normal impulse, the opposite impulse going
-    to the facet's nodes (frictionless, momentum exact).
+    to the facet's nodes (frictionless, momentum exact). Under MPI the particles near the
+    surface are gathered on every rank each sweep (:class:`_SlaveContact`).
 
     Args:
-        solid: The :class:`~dolfinx_sph.fe.ExplicitSolid` (serial).
-        particles: The :class:`~dolfinx_sph.sph.SPHSolver`.
+        solid: The :class:`~dolfinx_sph.fe.ExplicitSolid`.
+        particles: The :class:`~dolfinx_sph.sph.SPHSolver`, or a
+            :class:`~dolfinx_sph.parallel.DistributedSPH` on the solid's communicator.
         facet_tags: Facet meshtags of the solid's mesh.
         tags: Tag or tags of the exterior facets the particles may hit.
 
     Raises:
-        ValueError: a tag marks no facet, or tagged facets are interior ones.
-        NotImplementedError: under MPI.
+        ValueError: a tag marks no facet, tagged facets are interior ones, or the solid
+            is distributed and the particles are not.
     """
 
     def __init__(self, solid, particles, facet_tags, tags):
+        if solid.comm.size > 1 and getattr(particles, "comm", None) is None:
+            raise ValueError("the solid is distributed over "
+                             f"{solid.comm.size} ranks but the particles are not: wrap "
+                             "them in dolfinx_sph.parallel.DistributedSPH on the "
+                             "solid's communicator")
         super().__init__(solid, facet_tags, tags)
         self.particles = particles
         self._solver = getattr(particles, "solver", particles)
 
-    def _slaves(self):
+    def _slaves(self, xm, vm, depth):
         ps = self._solver.ps
         n = ps.n_owned
-        return (ps.x, ps.v, ps.m, np.arange(n, dtype=np.int64),
-                np.full(n, -1, dtype=np.int64))
+        comm = self.solid.comm
+        # the particles that may be behind a facet: within the deepest reach of the box
+        lo, hi = xm.min(axis=0) - depth, xm.max(axis=0) + depth
+        near = np.flatnonzero(np.all((ps.x[:n] >= lo) & (ps.x[:n] <= hi), axis=1))
+        dim = ps.dim
+        packed = np.hstack([ps.gid[near, None].astype(np.float64), ps.x[near], ps.v[near],
+                            ps.m[near, None]])
+        every = np.vstack(comm.allgather(packed)) if comm.size > 1 else packed
+        order = np.argsort(every[:, 0], kind="stable")
+        every = every[order]
+        xs = np.ascontiguousarray(every[:, 1:1 + dim])
+        vs = np.ascontiguousarray(every[:, 1 + dim:1 + 2 * dim])
+        ms = np.ascontiguousarray(every[:, 1 + 2 * dim])
+        # this rank's rows of the gathered, sorted set
+        start = sum(comm.allgather(len(near))[:comm.rank]) if comm.size > 1 else 0
+        rows = np.empty(len(order), dtype=np.int64)
+        rows[order] = np.arange(len(order))
+        mine = rows[start:start + len(near)]
+
+        def write_back(x, v):
+            ps.x[near] = x[mine]
+            ps.v[near] = v[mine]
+            layer = getattr(self.particles, "layer", None)
+            if layer is not None:
+                layer.update_ghosts(["x", "v"])  # the ghosts of the moved particles
+
+        count = len(every)
+        return (xs, vs, ms, np.arange(count, dtype=np.int64), np.full(count, -1, np.int64),
+                write_back)
 
 
 class FacetContact(_SlaveContact):
@@ -284,24 +396,23 @@ class FacetContact(_SlaveContact):
     symmetric contact pass a second instance with the roles swapped.
 
     Args:
-        solid: The :class:`~dolfinx_sph.fe.ExplicitSolid` (serial).
+        solid: The :class:`~dolfinx_sph.fe.ExplicitSolid`.
         facet_tags: Facet meshtags of the solid's mesh.
         slave_tags: Tag or tags of the facets whose nodes are the slaves.
         master_tags: Tag or tags of the exterior facets they must not cross.
 
     Raises:
         ValueError: a tag marks no facet, or tagged master facets are interior ones.
-        NotImplementedError: under MPI.
     """
 
     def __init__(self, solid, facet_tags, slave_tags, master_tags):
-        super().__init__(solid, facet_tags, master_tags)
-        self.slave_nodes = np.ascontiguousarray(solid.facet_nodes(facet_tags, slave_tags),
-                                                dtype=np.int64)
+        super().__init__(solid, facet_tags, master_tags,
+                         slave_nodes=solid.facet_nodes(facet_tags, slave_tags))
 
-    def _slaves(self):
-        s = self.solid
-        return s.x, s.v, s.mass, self.slave_nodes, self.slave_nodes
+    def _slaves(self, xm, vm, depth):
+        # the slaves are nodes of the set: one array, the node itself is never its master
+        index = self._slave_index
+        return xm, vm, self._mass, index, index, lambda x, v: None
 
 
 #: Penalty stiffness of :class:`PenaltyFacetContact` per slave node, as k = scale m / dt^2
@@ -356,7 +467,7 @@ class PenaltyFacetContact:
     contact gives back the energy it stores: an elastic impact rebounds.
 
     Args:
-        solid: The :class:`~dolfinx_sph.fe.ExplicitSolid` (serial).
+        solid: The :class:`~dolfinx_sph.fe.ExplicitSolid`.
         facet_tags: Facet meshtags of the solid's mesh.
         slave_tags: Tag or tags of the facets whose nodes are the slaves.
         master_tags: Tag or tags of the exterior facets they must not cross.
@@ -365,31 +476,34 @@ class PenaltyFacetContact:
     Raises:
         ValueError: a tag marks no facet, tagged master facets are interior ones, or
             scale is not in (0, 1].
-        NotImplementedError: under MPI.
     """
 
     def __init__(self, solid, facet_tags, slave_tags, master_tags, *, scale=DEFAULT_PENALTY):
         if not 0.0 < scale <= 1.0:
             raise ValueError(f"scale = {scale}: the penalty scale must be in (0, 1] "
                              f"(default {DEFAULT_PENALTY})")
-        self._geometry = _SlaveContact(solid, facet_tags, master_tags)
+        self._geometry = FacetContact(solid, facet_tags, slave_tags, master_tags)
         self.solid = solid
         self.surface = self._geometry.surface
-        self.slave_nodes = np.ascontiguousarray(solid.facet_nodes(facet_tags, slave_tags),
-                                                dtype=np.int64)
         dt = solid.stable_time_step()
-        self.stiffness = scale * solid.mass[self.slave_nodes] / dt ** 2
+        g = self._geometry
+        self.stiffness = scale * g._mass[g._slave_index] / dt ** 2
         self.diagnostics = {}
 
     def add_forces(self):
-        """Add this step's contact forces to the solid's external force."""
+        """Add this step's contact forces to the solid's external force (collective)."""
         g = self._geometry
-        _, size, _, normal = self.surface.geometry(self.solid.x)
-        count, energy = penalty_forces(self.solid.x, self.slave_nodes, self.stiffness,
-                                       g._simplices, g._simplex_facet, normal, size,
-                                       self.solid.external_force())
+        solid = self.solid
+        _, size, _, normal = self.surface.geometry(solid.x)
+        x = g.nodes.gather(solid.x)
+        f = np.zeros_like(x)
+        count, energy = penalty_forces(x, g._slave_index, self.stiffness, g._simplices,
+                                       g._simplex_facet, normal, size, f)
+        # each node's force once, on its owner: the kick sums ghost entries into owners
+        owned = g.nodes.owned
+        solid.external_force()[g.nodes.local[owned]] += f[owned]
         self.diagnostics = {"penetrations": count, "spring_energy": energy}
 
     def penetrations(self):
         """Number of slave nodes behind a master facet (within one facet size)."""
-        return self._geometry._sweep_of(self.solid.x, self.slave_nodes)
+        return self._geometry.penetrations()
