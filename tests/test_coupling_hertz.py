@@ -40,9 +40,9 @@ def _check(r, record_property):
 
 
 def test_matching_degree_ball_on_block(record_property):
-    """Measured (n = 12): t_c 0.2 % off, F_max 4.9 % low, restitution 0.86, no particle
-    inside a cell (n = 8 / 16 / 20: 2.8 / 2.8 / 4.8 % and 5.6 / 0.7 / 1.2 %, none inside
-    either); the same on 2 ranks to round-off."""
+    """Measured (n = 12): t_c 0.2 % off, F_max 5.6 % low, restitution 0.86, no particle
+    inside a cell (n = 8 / 16 / 20: 1.2 / 2.8 / 4.7 % and 7.8 / 1.8 / 0.9 %; at 20 one
+    particle ends inside); the same on 2 ranks to round-off."""
     r = hertz_impact("matching", N_PARTICLES)
     _check(r, record_property)
     assert r["penetrations"] == 0

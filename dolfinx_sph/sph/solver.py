@@ -19,6 +19,7 @@ off unless asked for.
 import logging
 import math
 import time
+from typing import NamedTuple
 
 import numpy as np
 
@@ -43,9 +44,10 @@ DEFAULT_BETA = 2.0
 #: Two particles of different bodies closer than this fraction of dx at start overlap.
 OVERLAP_FRACTION = 0.5
 #: Bounds of the factor on a particle's source pairs that makes its kernel sum consistent
-#: (Sources(consistent=True)): a particle at the edge of the sources' reach, with only a
-#: tail of their kernels, must not get a large factor from a ratio of small sums.
-CONSISTENCY_BOUNDS = (0.5, 2.0)
+#: (Sources(consistent=True)). On a lattice the factors are 0.78-1.05 (L/dx = 0.25, 0.5);
+#: in a disordered, strongly compressed front they stray, and with (0.5, 2) the stability
+#: matrix's 6 km/s steel impact let 2 particles into the cells (benchmarks/stability.py).
+CONSISTENCY_BOUNDS = (0.75, 1.25)
 
 
 class ArtificialStress:
@@ -94,8 +96,9 @@ class Sources:
             CONSISTENCY_BOUNDS. A uniform stress is then an equilibrium of the interface
             particles also when the sources sample the body on a finer lattice than the
             particles (FE cells finer than the spacing: 1 source per cell); on matching
-            lattices lambda_i = 1. The factor scales the pair on both sides, so momentum
-            and the pair work stay exact. Needs ``normal``.
+            lattices lambda_i = 1. The factor scales the stress part of the pair on both
+            sides (not the artificial viscosity, which damps approach), so momentum and the
+            pair work stay exact. Needs ``normal``.
     """
 
     def __init__(self, x, v, m, rho, h, c, p, S=None, *, want_energy=False, face=None,
@@ -128,6 +131,24 @@ class Sources:
 
     def __len__(self):
         return self.x.shape[0]
+
+
+class _SourcePart(NamedTuple):
+    """One part of the source-pair terms (see SPHSolver._source_parts): the factor on it
+    (None: 1), the stress arrays of the particles and of the sources, the viscosity,
+    whether the artificial stress is in it, the XSPH coefficient, and ``pressure`` 0.0
+    when the particles' and sources' pressures are left out (the viscous part)."""
+
+    scale: object
+    P: np.ndarray
+    R: np.ndarray
+    Ps: np.ndarray
+    Rs: np.ndarray
+    alpha: float
+    beta: float
+    use_R: bool
+    xsph: float
+    pressure: object
 
 
 class SPHSolver:
@@ -370,28 +391,42 @@ class SPHSolver:
         off, ind = cross_pairs(ps.x[:no], ps.h[:no], s.x[:, :dim], s.h)
         off, ind = self._contact_gate(off, ind, ps.x, s, True)
         scale = self._source_scale(ps.x, off, ind, s, s.x[:, :dim])
-        acc = self.acc if scale is None else np.zeros_like(self.acc)
-        xsph = self._xsph if scale is None else np.zeros_like(self._xsph)
-        force_pass(self.kernel, dim, no, off, ind,
-                   ps.x, ps.v, ps.m, ps.rho, ps.h, ps.c, self._P, self._R, ps.e, ps.p,
-                   s.x, s.v, s.m, s.rho, s.h, s.c, Ps, Rs, s.e, s.p,
-                   self.alpha, self.beta, use_R, nexp, inv_wdp, self.xsph, 0.0,
-                   acc, self._de, xsph, True, False)
-        if scale is not None:
-            self.acc += scale[:, None] * acc
-            if self.xsph > 0.0:
-                self._xsph += scale[:, None] * xsph
+        for part in self._source_parts(scale, use_R, Ps, Rs):
+            acc = self.acc if part.scale is None else np.zeros_like(self.acc)
+            force_pass(self.kernel, dim, no, off, ind,
+                       ps.x, ps.v, ps.m, ps.rho, ps.h, ps.c, part.P, part.R, ps.e, ps.p,
+                       s.x, s.v, s.m, s.rho, s.h, s.c, part.Ps, part.Rs, s.e, s.p,
+                       part.alpha, part.beta, part.use_R, nexp, inv_wdp, part.xsph, 0.0,
+                       acc, self._de, self._xsph, True, False)
+            if part.scale is not None:
+                self.acc += part.scale[:, None] * acc
         # sources <- owned (reaction): the factor of particle j scales its mass in the pair
         off, ind = cross_pairs(s.x[:, :dim], s.h, ps.x[:no], ps.h[:no])
         off, ind = self._contact_gate(off, ind, ps.x, s, False)
         force = np.zeros((len(s), dim))
-        force_pass(self.kernel, dim, len(s), off, ind,
-                   s.x, s.v, s.m, s.rho, s.h, s.c, Ps, Rs, s.e, s.p,
-                   ps.x, ps.v, self._scaled_masses(scale), ps.rho, ps.h, ps.c, self._P,
-                   self._R, ps.e, ps.p,
-                   self.alpha, self.beta, use_R, nexp, inv_wdp, 0.0, 0.0,
-                   force, np.zeros(1), np.zeros((1, dim)), False, True)
+        for part in self._source_parts(scale, use_R, Ps, Rs):
+            force_pass(self.kernel, dim, len(s), off, ind,
+                       s.x, s.v, s.m, s.rho, s.h, s.c, part.Ps, part.Rs, s.e, s.p,
+                       ps.x, ps.v, self._scaled_masses(part.scale), ps.rho, ps.h, ps.c,
+                       part.P, part.R, ps.e, ps.p,
+                       part.alpha, part.beta, part.use_R, nexp, inv_wdp, 0.0, 0.0,
+                       force, np.zeros(1), np.zeros((1, dim)), True, True)
         return force
+
+    def _source_parts(self, scale, use_R, Ps, Rs):
+        """The pair terms of the source passes: all in one part, or with the consistency
+        factors the stress (scaled) and the artificial viscosity and XSPH (unscaled: they
+        damp approach and are no kernel-sum matter; scaled down, they let particles through
+        at km/s impacts)."""
+        whole = _SourcePart(None, self._P, self._R, Ps, Rs, self.alpha, self.beta, use_R,
+                            self.xsph, None)
+        if scale is None:
+            return [whole]
+        stress = _SourcePart(scale, self._P, self._R, Ps, Rs, 0.0, 0.0, use_R, 0.0, None)
+        viscous = _SourcePart(None, np.zeros_like(self._P), np.zeros_like(self._R),
+                              np.zeros_like(Ps), np.zeros_like(Rs), self.alpha, self.beta,
+                              False, self.xsph, 0.0)
+        return [stress, viscous]
 
     def _source_scale(self, x, off, ind, s, xs):
         """Factor lambda_i of each owned particle's source pairs (Sources.consistent), or
@@ -561,29 +596,39 @@ class SPHSolver:
         off, ind = self._contact_gate(off, ind, x_p, gate, True)
         # the force pass's factors when paired with it (same positions, masses, densities)
         scale = self._source_scale(x_p, off, ind, s, xs[:, :dim])
-        out = ((self._work, self._work_dev, self._L, self._drho) if scale is None else
-               tuple(np.zeros_like(a) for a in (self._work, self._work_dev, self._L,
-                                                 self._drho)))
-        material_pass(self.kernel, dim, no, off, ind,
-                      x_p, ps.v, ps.h, self._v_old, ps.rho, ps.c, self._P, self._R, ps.p,
-                      xs, s.v, s.m, s.rho, s.h, vs_old, s.c,
-                      True, self.has_strength, self.alpha, self.beta, use_R, nexp, inv_wdp,
-                      *out, True)
-        if scale is not None:
-            for total, part in zip((self._work, self._work_dev, self._L, self._drho), out):
-                total += scale.reshape((-1,) + (1,) * (part.ndim - 1)) * part
+        Ps, Rs = self._source_arrays(s, use_R, eps)
+        parts = self._source_parts(scale, use_R, Ps, Rs)
+        totals = (self._work, self._work_dev, self._L, self._drho)
+        for part in parts:
+            # the viscous part adds its work only (its rates are the stress part's)
+            out = (totals if part.scale is None and part.pressure is None else
+                   tuple(np.zeros_like(a) for a in totals))
+            material_pass(self.kernel, dim, no, off, ind,
+                          x_p, ps.v, ps.h, self._v_old, ps.rho, ps.c, part.P, part.R,
+                          ps.p if part.pressure is None else np.zeros_like(ps.p),
+                          xs, s.v, s.m, s.rho, s.h, vs_old, s.c,
+                          True, self.has_strength, part.alpha, part.beta, part.use_R, nexp,
+                          inv_wdp, *out, True)
+            if part.scale is not None:
+                for total, rate in zip(totals, out):
+                    total += part.scale.reshape((-1,) + (1,) * (rate.ndim - 1)) * rate
+            elif part.pressure is not None:
+                self._work += out[0]
         if s.energy is not None:
             # the same pairs seen from the sources (their stress, the particles' motion)
-            Ps, Rs = self._source_arrays(s, use_R, eps)
             off, ind = cross_pairs(xs[:, :dim], s.h, x_p[:no], ps.h[:no])
             off, ind = self._contact_gate(off, ind, x_p, gate, False)
             ns = len(s)
-            material_pass(self.kernel, dim, ns, off, ind,
-                          xs, s.v, s.h, vs_old, s.rho, s.c, Ps, Rs, s.p,
-                          x_p, ps.v, self._scaled_masses(scale), ps.rho, ps.h, self._v_old,
-                          ps.c,
-                          True, False, self.alpha, self.beta, use_R, nexp, inv_wdp,
-                          s.energy, np.zeros(ns), np.zeros((ns, 3, 3)), np.zeros(ns), False)
+            s.energy[:] = 0.0
+            for part in parts:
+                material_pass(self.kernel, dim, ns, off, ind,
+                              xs, s.v, s.h, vs_old, s.rho, s.c, part.Ps, part.Rs,
+                              s.p if part.pressure is None else np.zeros_like(s.p),
+                              x_p, ps.v, self._scaled_masses(part.scale), ps.rho, ps.h,
+                              self._v_old, ps.c,
+                              True, False, part.alpha, part.beta, part.use_R, nexp, inv_wdp,
+                              s.energy, np.zeros(ns), np.zeros((ns, 3, 3)), np.zeros(ns),
+                              True)
             s.energy *= self._dt_kick  # over the same interval as the particles' e
 
     def _image_material_pass(self, inv_wdp):
