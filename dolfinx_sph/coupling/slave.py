@@ -364,14 +364,15 @@ class MasterSlaveCoupling(_SlaveContact):
         dim = ps.dim
         packed = np.hstack([ps.gid[near, None].astype(np.float64), ps.x[near], ps.v[near],
                             ps.m[near, None]])
-        every = np.vstack(comm.allgather(packed)) if comm.size > 1 else packed
+        pieces = comm.allgather(packed) if comm.size > 1 else [packed]
+        every = np.vstack(pieces)
         order = np.argsort(every[:, 0], kind="stable")
         every = every[order]
         xs = np.ascontiguousarray(every[:, 1:1 + dim])
         vs = np.ascontiguousarray(every[:, 1 + dim:1 + 2 * dim])
         ms = np.ascontiguousarray(every[:, 1 + 2 * dim])
         # this rank's rows of the gathered, sorted set
-        start = sum(comm.allgather(len(near))[:comm.rank]) if comm.size > 1 else 0
+        start = sum(len(piece) for piece in pieces[:comm.rank])
         rows = np.empty(len(order), dtype=np.int64)
         rows[order] = np.arange(len(order))
         mine = rows[start:start + len(near)]

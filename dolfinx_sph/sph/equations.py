@@ -503,7 +503,7 @@ def moment_matrix(kind, dim, n, offsets, indices, x, m, rho, h, out):
             for a in range(dim):
                 r2 += (x[i, a] - x[j, a]) ** 2
             hij = 0.5 * (h[i] + h[j])
-            F = norm / hij ** (dim + 2) * dshape_over_q(kind, dim, math.sqrt(r2) / hij)
+            F = _gradient_factor(kind, dim, norm, math.sqrt(r2) / hij, hij)
             vol = m[j] / rho[j]
             for a in range(dim):
                 for b in range(dim):
@@ -523,7 +523,7 @@ def gradient_sums(kind, dim, rows, offsets, indices, xq, hq, xn, mn, rhon, hn, o
             for a in range(dim):
                 r2 += (xq[i, a] - xn[j, a]) ** 2
             hij = 0.5 * (hq[i] + hn[j])
-            F = norm / hij ** (dim + 2) * dshape_over_q(kind, dim, math.sqrt(r2) / hij)
+            F = _gradient_factor(kind, dim, norm, math.sqrt(r2) / hij, hij)
             vol = mn[j] / rhon[j]
             for a in range(dim):
                 out[r, a] += vol * F * (xq[i, a] - xn[j, a])

@@ -391,7 +391,8 @@ class SPHSolver:
         off, ind = cross_pairs(ps.x[:no], ps.h[:no], s.x[:, :dim], s.h)
         off, ind = self._contact_gate(off, ind, ps.x, s, True)
         scale = self._source_scale(ps.x, off, ind, s, s.x[:, :dim])
-        for part in self._source_parts(scale, use_R, Ps, Rs):
+        parts = self._source_parts(scale, use_R, Ps, Rs)
+        for part in parts:
             acc = self.acc if part.scale is None else np.zeros_like(self.acc)
             force_pass(self.kernel, dim, no, off, ind,
                        ps.x, ps.v, ps.m, ps.rho, ps.h, ps.c, part.P, part.R, ps.e, ps.p,
@@ -404,7 +405,7 @@ class SPHSolver:
         off, ind = cross_pairs(s.x[:, :dim], s.h, ps.x[:no], ps.h[:no])
         off, ind = self._contact_gate(off, ind, ps.x, s, False)
         force = np.zeros((len(s), dim))
-        for part in self._source_parts(scale, use_R, Ps, Rs):
+        for part in parts:
             force_pass(self.kernel, dim, len(s), off, ind,
                        s.x, s.v, s.m, s.rho, s.h, s.c, part.Ps, part.Rs, s.e, s.p,
                        ps.x, ps.v, self._scaled_masses(part.scale), ps.rho, ps.h, ps.c,
@@ -417,15 +418,19 @@ class SPHSolver:
         """The pair terms of the source passes: all in one part, or with the consistency
         factors the stress (scaled) and the artificial viscosity and XSPH (unscaled: they
         damp approach and are no kernel-sum matter; scaled down, they let particles through
-        at km/s impacts)."""
-        whole = _SourcePart(None, self._P, self._R, Ps, Rs, self.alpha, self.beta, use_R,
-                            self.xsph, None)
+        at km/s impacts).
+
+        Ps, Rs: the sources' stress arrays, or None where no pass reads them (the
+        particles' material pass without the sources' energy).
+        """
         if scale is None:
-            return [whole]
+            return [_SourcePart(None, self._P, self._R, Ps, Rs, self.alpha, self.beta, use_R,
+                                self.xsph, None)]
         stress = _SourcePart(scale, self._P, self._R, Ps, Rs, 0.0, 0.0, use_R, 0.0, None)
         viscous = _SourcePart(None, np.zeros_like(self._P), np.zeros_like(self._R),
-                              np.zeros_like(Ps), np.zeros_like(Rs), self.alpha, self.beta,
-                              False, self.xsph, 0.0)
+                              None if Ps is None else np.zeros_like(Ps),
+                              None if Rs is None else np.zeros_like(Rs), self.alpha,
+                              self.beta, False, self.xsph, 0.0)
         return [stress, viscous]
 
     def _source_scale(self, x, off, ind, s, xs):
@@ -596,7 +601,9 @@ class SPHSolver:
         off, ind = self._contact_gate(off, ind, x_p, gate, True)
         # the force pass's factors when paired with it (same positions, masses, densities)
         scale = self._source_scale(x_p, off, ind, s, xs[:, :dim])
-        Ps, Rs = self._source_arrays(s, use_R, eps)
+        # the sources' stress enters only the pass seen from them (their energy)
+        Ps, Rs = (self._source_arrays(s, use_R, eps) if s.energy is not None
+                  else (None, None))
         parts = self._source_parts(scale, use_R, Ps, Rs)
         totals = (self._work, self._work_dev, self._L, self._drho)
         for part in parts:
