@@ -41,8 +41,10 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from .kernels import dshape_over_q, kernel_norm, shape
+from .kernels import SUPPORT, dshape_over_q, kernel_norm, shape
 
+#: (r / h_ij)^2 at the edge of the support: pairs beyond it (the list's skin) are skipped.
+_SUPPORT2 = SUPPORT * SUPPORT
 #: Regularisation of mu_ij in the artificial viscosity: r^2 + ETA_AV h^2 (Monaghan 1992).
 ETA_AV = 0.01
 
@@ -153,10 +155,12 @@ def _gradient_factor(kind, dim, norm, q, hij):
 
 @njit(inline="always")
 def _viscosity(alpha, beta, vr, r2, hij, ci, cj, rhoi, rhoj):
-    """Monaghan's Pi_ij for a pair with v_ij . x_ij = vr (0 for separating pairs)."""
-    if vr >= 0.0:
-        return 0.0
-    mu = hij * vr / (r2 + ETA_AV * hij * hij)
+    """Monaghan's Pi_ij for a pair with v_ij . x_ij = vr (0 for separating pairs).
+
+    Branch-free (mu = 0 when separating): approach and separation alternate at random
+    along a neighbour list, and a mispredicted branch costs more than the arithmetic.
+    """
+    mu = hij * min(vr, 0.0) / (r2 + ETA_AV * hij * hij)
     return (-alpha * 0.5 * (ci + cj) * mu + beta * mu * mu) / (0.5 * (rhoi + rhoj))
 
 
@@ -187,8 +191,12 @@ def specialised(kind, dim):
                    xq, vq, mq, rhoq, hq, cq, Pq, Rq, eq, pq,
                    xn, vn, mn, rhon, hn, cn, Pn, Rn, en, pn,
                    alpha, beta, use_R, n_exp, inv_wdp, xsph_eps, alpha_u,
-                   acc, de, xsph, accumulate, as_force):
+                   acc, de, xsph, accumulate, as_force, pair_j, pair_F, pair_Pi,
+                   pair_count):
         """Momentum, conductivity and XSPH sums of the first nq query particles.
+
+        The query particle's own P_i and R_i are applied once to the sums of
+        ``m_j F_ij x_ij`` (and ``m_j F_ij f_ij^n x_ij``) instead of in every pair.
 
         Args:
             nq: number of query particles.
@@ -209,15 +217,29 @@ def specialised(kind, dim):
             xsph: (nq, dim) out: XSPH velocity correction (if xsph_eps > 0).
             accumulate: add to the outputs instead of overwriting them.
             as_force: multiply the accelerations by the query mass (force).
+            pair_j, pair_F, pair_Pi, pair_count: out, when pair_count is not empty: the
+                pairs inside the support, compacted at the start of each query's CSR slots
+                (``pair_j[offsets[i]:offsets[i] + pair_count[i]]``), with their F_ij and
+                (with the viscosity) Pi_ij, for :func:`material_pass` at the same
+                positions and velocities.
         """
         norm = kernel_norm(kind, dim)
         use_av = alpha > 0.0 or beta > 0.0
         use_xsph = xsph_eps > 0.0
         use_cond = alpha_u > 0.0
+        record = pair_count.shape[0] > 0
         for i in prange(nq):
             a0 = 0.0
             a1 = 0.0
             a2 = 0.0
+            # sum_j m_j F x_ij (for P_i) and sum_j m_j F f^n x_ij (for R_i)
+            sp0 = 0.0
+            sp1 = 0.0
+            sp2 = 0.0
+            sr0 = 0.0
+            sr1 = 0.0
+            sr2 = 0.0
+            found = offsets[i]
             x0 = 0.0
             x1 = 0.0
             x2 = 0.0
@@ -229,45 +251,58 @@ def specialised(kind, dim):
                 d2 = xq[i, 2] - xn[j, 2] if dim == 3 else 0.0
                 r2 = d0 * d0 + d1 * d1 + d2 * d2
                 hij = 0.5 * (hq[i] + hn[j])
-                q = math.sqrt(r2) / hij
-                if q >= 2.0:
+                if r2 >= _SUPPORT2 * hij * hij:  # the skin's pairs, outside the support
                     continue
+                q = math.sqrt(r2) / hij
                 F = _gradient_factor(kind, dim, norm, q, hij)
+                slot = found
+                if record:
+                    pair_j[slot] = j
+                    pair_F[slot] = F
+                    found += 1
                 mj = mn[j]
-                # stress term (P_i + P_j) . x_ij
-                t0 = (Pq[i, 0, 0] + Pn[j, 0, 0]) * d0
+                mF = mj * F
+                sp0 += mF * d0
+                sp1 += mF * d1
+                sp2 += mF * d2
+                # the neighbour's stress term P_j . x_ij
+                t0 = Pn[j, 0, 0] * d0
                 t1 = 0.0
                 t2 = 0.0
                 if dim >= 2:
-                    t0 += (Pq[i, 0, 1] + Pn[j, 0, 1]) * d1
-                    t1 = (Pq[i, 1, 0] + Pn[j, 1, 0]) * d0 + (Pq[i, 1, 1] + Pn[j, 1, 1]) * d1
+                    t0 += Pn[j, 0, 1] * d1
+                    t1 = Pn[j, 1, 0] * d0 + Pn[j, 1, 1] * d1
                 if dim == 3:
-                    t0 += (Pq[i, 0, 2] + Pn[j, 0, 2]) * d2
-                    t1 += (Pq[i, 1, 2] + Pn[j, 1, 2]) * d2
-                    t2 = ((Pq[i, 2, 0] + Pn[j, 2, 0]) * d0 + (Pq[i, 2, 1] + Pn[j, 2, 1]) * d1
-                          + (Pq[i, 2, 2] + Pn[j, 2, 2]) * d2)
+                    t0 += Pn[j, 0, 2] * d2
+                    t1 += Pn[j, 1, 2] * d2
+                    t2 = Pn[j, 2, 0] * d0 + Pn[j, 2, 1] * d1 + Pn[j, 2, 2] * d2
                 if use_R:
                     fn = _stress_factor(kind, dim, q, inv_wdp, n_exp)
-                    s0 = (Rq[i, 0, 0] + Rn[j, 0, 0]) * d0
+                    s0 = Rn[j, 0, 0] * d0
                     s1 = 0.0
                     s2 = 0.0
                     if dim >= 2:
-                        s0 += (Rq[i, 0, 1] + Rn[j, 0, 1]) * d1
-                        s1 = (Rq[i, 1, 0] + Rn[j, 1, 0]) * d0 + (Rq[i, 1, 1] + Rn[j, 1, 1]) * d1
+                        s0 += Rn[j, 0, 1] * d1
+                        s1 = Rn[j, 1, 0] * d0 + Rn[j, 1, 1] * d1
                     if dim == 3:
-                        s0 += (Rq[i, 0, 2] + Rn[j, 0, 2]) * d2
-                        s1 += (Rq[i, 1, 2] + Rn[j, 1, 2]) * d2
-                        s2 = ((Rq[i, 2, 0] + Rn[j, 2, 0]) * d0 + (Rq[i, 2, 1] + Rn[j, 2, 1]) * d1
-                              + (Rq[i, 2, 2] + Rn[j, 2, 2]) * d2)
+                        s0 += Rn[j, 0, 2] * d2
+                        s1 += Rn[j, 1, 2] * d2
+                        s2 = Rn[j, 2, 0] * d0 + Rn[j, 2, 1] * d1 + Rn[j, 2, 2] * d2
                     t0 += fn * s0
                     t1 += fn * s1
                     t2 += fn * s2
+                    mFf = mF * fn
+                    sr0 += mFf * d0
+                    sr1 += mFf * d1
+                    sr2 += mFf * d2
                 vd0 = vq[i, 0] - vn[j, 0]
                 vd1 = vq[i, 1] - vn[j, 1] if dim >= 2 else 0.0
                 vd2 = vq[i, 2] - vn[j, 2] if dim == 3 else 0.0
                 if use_av:
                     visc = _viscosity(alpha, beta, vd0 * d0 + vd1 * d1 + vd2 * d2, r2, hij,
                                       cq[i], cn[j], rhoq[i], rhon[j])
+                    if record:
+                        pair_Pi[slot] = visc
                     t0 -= visc * d0
                     t1 -= visc * d1
                     t2 -= visc * d2
@@ -275,15 +310,35 @@ def specialised(kind, dim):
                     rhom = 0.5 * (rhoq[i] + rhon[j])
                     vsig = math.sqrt(abs(pq[i] - pn[j]) / rhom)
                     heat += mj * alpha_u * vsig * (eq[i] - en[j]) / rhom * F * math.sqrt(r2)
-                a0 += mj * F * t0
-                a1 += mj * F * t1
-                a2 += mj * F * t2
+                a0 += mF * t0
+                a1 += mF * t1
+                a2 += mF * t2
                 if use_xsph:
                     w = mj / (0.5 * (rhoq[i] + rhon[j])) * norm / (hij ** dim) * shape(
                         kind, dim, q)
                     x0 -= w * vd0
                     x1 -= w * vd1
                     x2 -= w * vd2
+            if record:
+                pair_count[i] = found - offsets[i]
+            # the query's own P_i (and R_i) on the summed m_j F x_ij
+            a0 += Pq[i, 0, 0] * sp0
+            if dim >= 2:
+                a0 += Pq[i, 0, 1] * sp1
+                a1 += Pq[i, 1, 0] * sp0 + Pq[i, 1, 1] * sp1
+            if dim == 3:
+                a0 += Pq[i, 0, 2] * sp2
+                a1 += Pq[i, 1, 2] * sp2
+                a2 += Pq[i, 2, 0] * sp0 + Pq[i, 2, 1] * sp1 + Pq[i, 2, 2] * sp2
+            if use_R:
+                a0 += Rq[i, 0, 0] * sr0
+                if dim >= 2:
+                    a0 += Rq[i, 0, 1] * sr1
+                    a1 += Rq[i, 1, 0] * sr0 + Rq[i, 1, 1] * sr1
+                if dim == 3:
+                    a0 += Rq[i, 0, 2] * sr2
+                    a1 += Rq[i, 1, 2] * sr2
+                    a2 += Rq[i, 2, 0] * sr0 + Rq[i, 2, 1] * sr1 + Rq[i, 2, 2] * sr2
             scale = mq[i] if as_force else 1.0
             if not accumulate:
                 for a in range(dim):
@@ -312,7 +367,8 @@ def specialised(kind, dim):
                       xq, vq, hq, voq, rhoq, cq, Pq, Rq, pq,
                       xn, vn, mn, rhon, hn, von, cn,
                       do_work, full_L, alpha, beta, use_R, n_exp, inv_wdp,
-                      work, work_dev, L, drho, accumulate):
+                      work, work_dev, L, drho, accumulate, pair_j, pair_F, pair_Pi,
+                      pair_count):
         """Pair work of the last force pass and the kinematic rates, at its positions.
 
         The positions ``x`` are those of the force pass; ``vo`` are its velocities
@@ -343,9 +399,14 @@ def specialised(kind, dim):
             L: (nq, 3, 3) out: velocity gradient (entries beyond dim untouched).
             drho: (nq,) out: density rate, kg/(m^3 s).
             accumulate: add to the outputs instead of overwriting them.
+            pair_j, pair_F, pair_Pi, pair_count: the pairs inside the support, their F_ij
+                and Pi_ij as recorded by :func:`force_pass` over the same list, positions
+                and velocities ``vo`` (then ``indices`` is not read), or pair_count empty
+                to evaluate the list.
         """
         norm = kernel_norm(kind, dim)
         use_av = alpha > 0.0 or beta > 0.0
+        recorded = pair_count.shape[0] > 0
         for i in prange(nq):
             # T = sum_j m_j F (vbar_j - vbar_i) (x) x_ij, U the same weighted by f^n,
             # G = sum_j (m_j/rho_j) F (v_j - v_i) (x) x_ij
@@ -354,17 +415,23 @@ def specialised(kind, dim):
             g00 = g01 = g02 = g10 = g11 = g12 = g20 = g21 = g22 = 0.0
             wv = 0.0
             dr = 0.0
-            for k in range(offsets[i], offsets[i + 1]):
-                j = indices[k]
+            stop = offsets[i] + pair_count[i] if recorded else offsets[i + 1]
+            for k in range(offsets[i], stop):
+                j = pair_j[k] if recorded else indices[k]
                 d0 = xq[i, 0] - xn[j, 0]
                 d1 = xq[i, 1] - xn[j, 1] if dim >= 2 else 0.0
                 d2 = xq[i, 2] - xn[j, 2] if dim == 3 else 0.0
                 r2 = d0 * d0 + d1 * d1 + d2 * d2
                 hij = 0.5 * (hq[i] + hn[j])
-                q = math.sqrt(r2) / hij
-                if q >= 2.0:
-                    continue
-                mF = mn[j] * _gradient_factor(kind, dim, norm, q, hij)
+                if recorded:
+                    F = pair_F[k]
+                    q = math.sqrt(r2) / hij if use_R else 0.0
+                else:
+                    if r2 >= _SUPPORT2 * hij * hij:
+                        continue
+                    q = math.sqrt(r2) / hij
+                    F = _gradient_factor(kind, dim, norm, q, hij)
+                mF = mn[j] * F
                 u0 = vn[j, 0] - vq[i, 0]
                 u1 = vn[j, 1] - vq[i, 1] if dim >= 2 else 0.0
                 u2 = vn[j, 2] - vq[i, 2] if dim == 3 else 0.0
@@ -409,8 +476,9 @@ def specialised(kind, dim):
                         U21 += fn * w2 * d1
                         U22 += fn * w2 * d2
                     if use_av:
-                        visc = _viscosity(alpha, beta, o0 * d0 + o1 * d1 + o2 * d2, r2, hij,
-                                          cq[i], cn[j], rhoq[i], rhon[j])
+                        visc = pair_Pi[k] if recorded else _viscosity(
+                            alpha, beta, o0 * d0 + o1 * d1 + o2 * d2, r2, hij, cq[i], cn[j],
+                            rhoq[i], rhon[j])
                         wv -= 0.5 * visc * mF * (w0 * d0 + w1 * d1 + w2 * d2)
             if not accumulate:
                 drho[i] = 0.0
@@ -474,14 +542,51 @@ def specialised(kind, dim):
     return force_pass, material_pass, density_sum
 
 
-def force_pass(kind, dim, *args):
-    """Momentum, conductivity and XSPH sums; see ``specialised(kind, dim)[0]``."""
-    specialised(kind, dim)[0](*args)
+class PairRecord:
+    """The pairs inside the support of one CSR list with their F_ij and Pi_ij, recorded
+    by the force pass so that the material pass at the same positions skips the skin, the
+    kernel and the viscosity.
+
+    Args:
+        n_slots: length of the list's ``indices``.
+        n_query: number of query particles of the list.
+        viscous: keep Pi_ij (the artificial viscosity is on).
+    """
+
+    def __init__(self, n_slots, n_query, viscous):
+        self.j = np.empty(n_slots, dtype=np.int64)
+        self.F = np.empty(n_slots)
+        self.Pi = np.empty(n_slots if viscous else 0)
+        self.count = np.zeros(n_query, dtype=np.int64)
+
+    def fits(self, n_slots, n_query, viscous):
+        """True when the arrays serve a list of n_slots entries over n_query particles."""
+        return (self.j.shape[0] == n_slots and self.count.shape[0] == n_query
+                and (self.Pi.shape[0] == n_slots) == viscous)
+
+    def arrays(self):
+        return self.j, self.F, self.Pi, self.count
 
 
-def material_pass(kind, dim, *args):
-    """Pair work and kinematic rates; see ``specialised(kind, dim)[1]``."""
-    specialised(kind, dim)[1](*args)
+#: Arguments of the passes that neither record nor read pairs.
+_NO_RECORD = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0),
+              np.zeros(0, dtype=np.int64))
+
+
+def force_pass(kind, dim, *args, record=None):
+    """Momentum, conductivity and XSPH sums; see ``specialised(kind, dim)[0]``.
+
+    ``record``: a :class:`PairRecord` to fill with the list's pairs inside the support.
+    """
+    specialised(kind, dim)[0](*args, *(_NO_RECORD if record is None else record.arrays()))
+
+
+def material_pass(kind, dim, *args, record=None):
+    """Pair work and kinematic rates; see ``specialised(kind, dim)[1]``.
+
+    ``record``: the :class:`PairRecord` of the force pass over the same list and positions.
+    """
+    specialised(kind, dim)[1](*args, *(_NO_RECORD if record is None else record.arrays()))
 
 
 def density_sum(kind, dim, *args):

@@ -78,11 +78,12 @@ def dshape_over_q(kind, dim, q):
     The gradient is ``grad_i W_ij = sigma_d / h**(d+2) * dshape_over_q(q) * (x_i - x_j)``.
     """
     if kind == CUBIC_SPLINE:
-        # dw/dq = -3/4 (2-q)_+^2 + 3 (1-q)_+^2, which is q (-3 + 9/4 q) for q < 1.
-        if q < 1.0:
-            return -3.0 + 2.25 * q
+        # dw/dq = -3/4 (2-q)_+^2 + 3 (1-q)_+^2, which is q (-3 + 9/4 q) for q < 1. Both
+        # branches are evaluated and one selected: no mispredicted jump in the pair loops.
         a = max(2.0 - q, 0.0)
-        return -0.75 * a * a / q
+        inner = -3.0 + 2.25 * q
+        outer = -0.75 * a * a / max(q, 1.0)
+        return inner if q < 1.0 else outer
     a = max(1.0 - 0.5 * q, 0.0)
     if dim == 1:
         return -3.0 * a * a

@@ -25,8 +25,8 @@ import numpy as np
 
 from ..materials import eos_update, update_points
 from ..materials.layout import KIND_STRENGTH, P_G, P_RHO0, STRENGTH_NONE
-from .equations import (artificial_stress, density_sum, force_pass, gradient_sums,
-                        material_pass, stress_over_rho2, summation_density)
+from .equations import (PairRecord, artificial_stress, density_sum, force_pass,
+                        gradient_sums, material_pass, stress_over_rho2, summation_density)
 from .kernels import SUPPORT, kernel_code, shape
 from .neighbours import VerletList, cell_sort_order, cross_pairs, neighbour_pairs
 from .particles import FLAG_FIXED
@@ -220,6 +220,8 @@ class SPHSolver:
         self._v_old = None
         self._images_old = None
         self._old_valid = False
+        self._pairs = None  # the force pass's pairs inside the support (PairRecord)
+        self._pairs_list = None  # the neighbour list they were recorded over
         self._dt_kick = 0.0
         self.timings = {"search": 0.0, "forces": 0.0, "kinematics": 0.0, "material": 0.0}
         self._check_overlap(allow_overlap)
@@ -323,11 +325,16 @@ class SPHSolver:
         use_R, eps, nexp = self._art_stress_options()
         inv_wdp = self._inv_wdp()
         nb = self.neighbours
+        viscous = self.alpha > 0.0 or self.beta > 0.0
+        if self._pairs is None or not self._pairs.fits(nb.indices.shape[0], ps.n_owned,
+                                                       viscous):
+            self._pairs = PairRecord(nb.indices.shape[0], ps.n_owned, viscous)
         force_pass(self.kernel, dim, ps.n_owned, nb.offsets, nb.indices,
                    ps.x, ps.v, ps.m, ps.rho, ps.h, ps.c, self._P, self._R, ps.e, ps.p,
                    ps.x, ps.v, ps.m, ps.rho, ps.h, ps.c, self._P, self._R, ps.e, ps.p,
                    self.alpha, self.beta, use_R, nexp, inv_wdp, self.xsph, self.alpha_u,
-                   self.acc, self._de, self._xsph, False, False)
+                   self.acc, self._de, self._xsph, False, False, record=self._pairs)
+        self._pairs_list = nb.indices
         reaction = None
         self._force_sources = sources
         if sources is not None and len(sources):
@@ -560,6 +567,7 @@ class SPHSolver:
                              f"{ps.x.shape} of the particles' positions; got {x.shape}, "
                              f"{v.shape}")
         self._x_old, self._v_old = x, v
+        self._pairs_list = None  # recorded over the particles before the re-plan
         self._update_neighbours(True)  # the list over the new particles
         self._stress_terms()  # rho, p, S are still those of the force pass
         if self.symmetry:
@@ -569,12 +577,15 @@ class SPHSolver:
     def _material_pass(self, offsets, indices, inv_wdp):
         ps = self.ps
         use_R, _, nexp = self._art_stress_options()
+        # the force pass's pairs serve when it ran over this very list (not after a re-plan)
+        record = self._pairs if self._pairs_list is indices else None
         material_pass(self.kernel, ps.dim, ps.n_owned, offsets, indices,
                       self._x_old, ps.v, ps.h, self._v_old, ps.rho, ps.c, self._P, self._R,
                       ps.p,
                       self._x_old, ps.v, ps.m, ps.rho, ps.h, self._v_old, ps.c,
                       True, self.has_strength, self.alpha, self.beta, use_R, nexp, inv_wdp,
-                      self._work, self._work_dev, self._L, self._drho, False)
+                      self._work, self._work_dev, self._L, self._drho, False, record=record)
+        self._pairs_list = None
 
     def _source_material_pass(self, s, inv_wdp):
         """Pair work and kinematic rates of the owned particles with the sources.
