@@ -3,9 +3,12 @@
 Prints particle-steps/s, ns per pair interaction and the split between neighbour search
 and the rate passes for 1 and 2 threads; the last line is one JSON object. Throughput per
 core is computed from the process CPU time (the machine may be shared: wall time then
-measures the other load too); the two-thread speed-up from wall time.
+measures the other load too); the two-thread speed-up from wall time. Under mpirun it
+measures the distributed solver instead (one thread per rank, wall time of the slowest
+rank, ghost traffic and migration included).
 
     /usr/bin/python3 benchmarks/sph_step.py [--large] [--steps N]
+    mpirun -n 2 /usr/bin/python3 benchmarks/sph_step.py [--large] [--steps N]
 """
 
 import argparse
@@ -16,7 +19,10 @@ import time
 import numba
 import numpy as np
 
-from dolfinx_sph.sph import box
+from mpi4py import MPI
+
+from dolfinx_sph.parallel.sph_step import DistributedSPH
+from dolfinx_sph.sph import SPHSolver, box
 from dolfinx_sph.sph.problems import elastic_table, rubber_rings
 
 logger = logging.getLogger("sph_step")
@@ -40,8 +46,7 @@ def measure(name, make, threads, steps):
     """Time `steps` steps after a warm-up; returns a dict of figures."""
     numba.set_num_threads(threads)
     ps, table, options = make()
-    solver = __import__("dolfinx_sph.sph", fromlist=["SPHSolver"]).SPHSolver(ps, table,
-                                                                            **options)
+    solver = SPHSolver(ps, table, **options)
     dt = solver.stable_dt()
     for _ in range(3):  # compile and warm up
         solver.step(dt)
@@ -54,6 +59,13 @@ def measure(name, make, threads, steps):
         solver.step(dt)
     wall = time.perf_counter() - t0
     cpu = time.process_time() - c0
+    # one list build on its own, in steps: its amortised share is this over the steps
+    # between rebuilds (the particles' drift against the skin sets them)
+    rebuilds = solver.neighbours.n_builds - builds0
+    ps = solver.ps
+    t1 = time.perf_counter()
+    solver.neighbours.build(ps.x, ps.h, ps.n_owned)
+    build = time.perf_counter() - t1
     n = solver.ps.n_owned
     pairs = int(solver.neighbours.offsets[-1])  # directed pairs in the list (with skin)
     passes = solver.timings["forces"] + solver.timings["kinematics"]
@@ -66,14 +78,43 @@ def measure(name, make, threads, steps):
         "search_fraction": solver.timings["search"] / wall,
         "passes_fraction": passes / wall,
         "material_fraction": solver.timings["material"] / wall,
-        "rebuilds": solver.neighbours.n_builds - builds0,
+        "rebuilds": rebuilds,
+        "build_in_steps": build / (wall / steps),
     }
     print(f"{name:10s} threads={threads} N={n:8d} nbrs={out['neighbours_per_particle']:5.1f} "
           f"{out['particle_steps_per_s']:.3e} particle-steps/s (wall), "
           f"{out['particle_steps_per_cpu_s']:.3e} per CPU s  "
           f"{out['ns_per_pair']:.1f} ns/pair/pass  search {100 * out['search_fraction']:.0f}%"
           f"  passes {100 * out['passes_fraction']:.0f}%  material "
-          f"{100 * out['material_fraction']:.0f}%  rebuilds {out['rebuilds']}")
+          f"{100 * out['material_fraction']:.0f}%  rebuilds {out['rebuilds']}  a build = "
+          f"{out['build_in_steps']:.2f} steps")
+    return out
+
+
+def measure_ranks(comm, name, make, steps):
+    """Time `steps` distributed steps (one thread per rank); returns a dict on rank 0."""
+    numba.set_num_threads(1)
+    ps, table, options = make()
+    if comm.rank != 0:  # the layer decomposes the set from rank 0
+        ps = ps.select(np.zeros(0, dtype=np.int64))
+    sph = DistributedSPH(comm, ps, table, **options)
+    dt = sph.stable_dt()
+    for _ in range(3):
+        sph.step(dt)
+    comm.Barrier()
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        sph.step(dt)
+    comm.Barrier()
+    wall = time.perf_counter() - t0
+    n = comm.allreduce(sph.solver.ps.n_owned)
+    if comm.rank:
+        return None
+    out = {"case": name, "ranks": comm.size, "particles": n, "steps": steps,
+           "particle_steps_per_s": n * steps / wall,
+           "per_rank": n * steps / wall / comm.size}
+    print(f"{name:10s} ranks={comm.size} N={n:8d} {out['particle_steps_per_s']:.3e} "
+          f"particle-steps/s ({out['per_rank']:.3e} per rank)", flush=True)
     return out
 
 
@@ -87,6 +128,12 @@ def main():
              ("block1e5", lambda: _block(10**5))]
     if args.large:
         cases.append(("block1e6", lambda: _block(10**6)))
+    comm = MPI.COMM_WORLD
+    if comm.size > 1:
+        results = [measure_ranks(comm, name, make, args.steps) for name, make in cases]
+        if comm.rank == 0:
+            print(json.dumps({"results": results}))
+        return
     results = []
     for name, make in cases:
         for threads in (1, 2):

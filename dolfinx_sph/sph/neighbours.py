@@ -11,16 +11,19 @@ that radius plus a skin; it stays valid while ``2 max|x - x_build| + SUPPORT max
 h_build) <= skin`` (each particle moved less than skin/2 when h is constant) and is rebuilt
 otherwise.
 
-Cells have the size of the largest search radius. Instead of a dense grid, particles are
-sorted by their linear cell key and the cells of a row of 3 neighbouring cells (consecutive
-keys) are found with one binary search: memory is O(N) whatever the extent of the cloud
-(fragments flying apart do not blow up a grid). The lists are in gather form (CSR, every
-particle holds all its neighbours, itself excluded), built in two parallel passes (count,
-fill) so that threads never write to the same memory.
+Cells have half the size of the largest search radius (``_SUBCELLS``), so a query scans
+5 rows of 5 cells (5 x 5 in 2-D, 25 rows in 3-D). Instead of a dense grid, particles are
+sorted by their linear cell key and a row of consecutive cells (consecutive keys) is found
+with one binary search, or from a dense array of cell starts when the grid is not much
+larger than the cloud: memory is O(N) whatever the extent of the cloud (fragments flying
+apart do not blow up a grid). The lists are in gather form (CSR, every particle holds all
+its neighbours, itself excluded), built in two parallel passes (count, fill) so that
+threads never write to the same memory; the distance test has no jump.
 """
 
 import math
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -30,6 +33,10 @@ from .kernels import SUPPORT
 _MAX_KEY = 2**62
 #: A dense array of cell starts is used up to this many cells per particle.
 _DENSE_CELLS_PER_POINT = 8
+#: Search cells per search radius along each axis: with cells of half the radius a query
+#: scans 5^d cells, (5/2)^d radii^d instead of 3^d, i.e. 1.7x fewer candidates in 3-D.
+#: The grid is padded by this many layers, so a query's cells are always inside it.
+_SUBCELLS = 2
 
 
 def _grid(x, n, cell_size):
@@ -38,7 +45,7 @@ def _grid(x, n, cell_size):
     lo = x[:n].min(axis=0) if n > 0 else np.zeros(dim)
     hi = x[:n].max(axis=0) if n > 0 else np.zeros(dim)
     ncell = np.ones(3, dtype=np.int64)
-    ncell[:dim] = np.floor((hi - lo) / cell_size).astype(np.int64) + 3
+    ncell[:dim] = np.floor((hi - lo) / cell_size).astype(np.int64) + 1 + 2 * _SUBCELLS
     if float(np.prod(ncell.astype(np.float64))) > _MAX_KEY:
         raise ValueError(
             "neighbour search: the particle cloud spans too many cells; remove particles that "
@@ -51,14 +58,15 @@ def _grid(x, n, cell_size):
 
 @njit(cache=True)
 def _keys(x, start, stop, lo, inv_cell, ncell):
-    """Linear cell key of each particle in x[start:stop] (cells padded by one layer)."""
+    """Linear cell key of each particle in x[start:stop] (cells padded by _SUBCELLS
+    layers)."""
     dim = x.shape[1]
     keys = np.empty(stop - start, dtype=np.int64)
     for i in range(start, stop):
         key = 0
         stride = 1
         for a in range(dim):
-            c = int((x[i, a] - lo[a]) * inv_cell) + 1
+            c = int((x[i, a] - lo[a]) * inv_cell) + _SUBCELLS
             c = min(max(c, 0), ncell[a] - 1)
             key += c * stride
             stride *= ncell[a]
@@ -81,66 +89,81 @@ def _lower_bound(a, value):
 
 @njit(cache=True)
 def _cell_coord(xa, lo, inv_cell, n):
-    c = int((xa - lo) * inv_cell) + 1
-    return min(max(c, 1), n - 2)
+    c = int((xa - lo) * inv_cell) + _SUBCELLS
+    return min(max(c, _SUBCELLS), n - 1 - _SUBCELLS)
 
 
 @njit(cache=True)
 def _search_one(i, xq, hq, x, h, sorted_keys, cell_start, order, lo, inv_cell, ncell, skin,
-                exclude, out, out_start, write):
-    """Count (and if write, store into out[out_start:]) the neighbours of query point i."""
+                exclude, out):
+    """Neighbours of query point i: their number, and if out is not empty they are stored
+    in out[:count]. Branch-free on the distance test (a third of the candidates are
+    neighbours, in no order: a jump per candidate would be mispredicted often), so out
+    needs one slot per candidate. Returns (neighbours, candidates)."""
     dim = x.shape[1]
     cx = _cell_coord(xq[i, 0], lo[0], inv_cell, ncell[0])
     cy = _cell_coord(xq[i, 1], lo[1], inv_cell, ncell[1]) if dim >= 2 else 0
     cz = _cell_coord(xq[i, 2], lo[2], inv_cell, ncell[2]) if dim == 3 else 0
     hi = hq[i]
+    write = out.shape[0] > 0
     count = 0
-    zr = 1 if dim == 3 else 0
-    yr = 1 if dim >= 2 else 0
+    candidates = 0
+    zr = _SUBCELLS if dim == 3 else 0
+    yr = _SUBCELLS if dim >= 2 else 0
     for dz in range(-zr, zr + 1):
         for dy in range(-yr, yr + 1):
             base = (cz + dz) * ncell[0] * ncell[1] + (cy + dy) * ncell[0] + cx
             if cell_start.shape[0] > 0:
-                s = cell_start[base - 1]
-                e = cell_start[base + 2]
+                s = cell_start[base - _SUBCELLS]
+                e = cell_start[base + _SUBCELLS + 1]
             else:
-                s = _lower_bound(sorted_keys, base - 1)
-                e = _lower_bound(sorted_keys, base + 2)
+                s = _lower_bound(sorted_keys, base - _SUBCELLS)
+                e = _lower_bound(sorted_keys, base + _SUBCELLS + 1)
+            candidates += e - s
             for t in range(s, e):
                 j = order[t]
-                if j == exclude:
-                    continue
                 r2 = 0.0
                 for a in range(dim):
                     d = xq[i, a] - x[j, a]
                     r2 += d * d
                 rc = 0.5 * SUPPORT * (hi + h[j]) + skin
-                inside = r2 < rc * rc
+                inside = (r2 < rc * rc) & (j != exclude)
                 if write:
-                    if inside:
-                        out[out_start + count] = j
-                        count += 1
-                else:
-                    count += inside  # branch-free count
-    return count
+                    out[count] = j
+                count += inside
+    return count, candidates
 
 
 @njit(parallel=True, cache=True)
 def _build_csr(xq, hq, n_query, x, h, sorted_keys, cell_start, order, lo, inv_cell, ncell,
-               skin, self_exclude):
+               skin, self_exclude, n_chunks):
     counts = np.zeros(n_query + 1, dtype=np.int64)
-    dummy = np.empty(0, dtype=np.int64)
+    most = np.zeros(n_query, dtype=np.int64)
+    none = np.empty(0, dtype=np.int64)
     for i in prange(n_query):
         exclude = i if self_exclude else -1
-        counts[i + 1] = _search_one(i, xq, hq, x, h, sorted_keys, cell_start, order, lo,
-                                    inv_cell, ncell, skin, exclude, dummy, 0, False)
+        counts[i + 1], most[i] = _search_one(i, xq, hq, x, h, sorted_keys, cell_start, order,
+                                             lo, inv_cell, ncell, skin, exclude, none)
     offsets = np.cumsum(counts)
     indices = np.empty(offsets[n_query], dtype=np.int64)
-    for i in prange(n_query):
-        exclude = i if self_exclude else -1
-        _search_one(i, xq, hq, x, h, sorted_keys, cell_start, order, lo, inv_cell, ncell,
-                    skin, exclude, indices, offsets[i], True)
+    # the fill pass in chunks, each with a scratch row of one slot per candidate
+    width = max(most.max(), 1) if n_query else 1
+    n_chunks = min(n_chunks, n_query)
+    for c in prange(n_chunks):
+        scratch = np.empty(width, dtype=np.int64)
+        for i in range(c * n_query // n_chunks, (c + 1) * n_query // n_chunks):
+            exclude = i if self_exclude else -1
+            found, _ = _search_one(i, xq, hq, x, h, sorted_keys, cell_start, order, lo,
+                                   inv_cell, ncell, skin, exclude, scratch)
+            start = offsets[i]
+            for t in range(found):  # no slice views: their reference counts are shared
+                indices[start + t] = scratch[t]
     return offsets, indices
+
+
+def _fill_chunks():
+    """Chunks of the list's fill pass: enough per thread to balance uneven work."""
+    return 64 * numba.get_num_threads()
 
 
 def _sorted_cells(x, n, cell_size):
@@ -184,9 +207,10 @@ def neighbour_pairs(x, h, *, n_query=None, skin=0.0, n_sources=None):
     h = np.ascontiguousarray(h, dtype=np.float64)
     if n == 0 or nq == 0:
         return np.zeros(nq + 1, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    cell = SUPPORT * float(h[:n].max()) + skin
+    cell = (SUPPORT * float(h[:n].max()) + skin) / _SUBCELLS
     lo, inv, ncell, skeys, start, order = _sorted_cells(x, n, cell)
-    return _build_csr(x, h, nq, x, h, skeys, start, order, lo, inv, ncell, float(skin), True)
+    return _build_csr(x, h, nq, x, h, skeys, start, order, lo, inv, ncell, float(skin), True,
+                      _fill_chunks())
 
 
 def cross_pairs(xq, hq, xs, hs):
@@ -201,7 +225,7 @@ def cross_pairs(xq, hq, xs, hs):
         return np.zeros(nq + 1, dtype=np.int64), np.zeros(0, dtype=np.int64)
     xs = np.ascontiguousarray(xs, dtype=np.float64)
     hs = np.ascontiguousarray(hs, dtype=np.float64)
-    cell = 0.5 * SUPPORT * (float(hs.max()) + float(hq.max()))
+    cell = 0.5 * SUPPORT * (float(hs.max()) + float(hq.max())) / _SUBCELLS
     # the grid must cover the query points too, so that their cells are inside it
     both = np.concatenate([xs, xq])
     lo, ncell = _grid(both, both.shape[0], cell)
@@ -210,7 +234,8 @@ def cross_pairs(xq, hq, xs, hs):
     order = np.argsort(keys, kind="stable").astype(np.int64)
     return _build_csr(np.ascontiguousarray(xq, dtype=np.float64),
                       np.ascontiguousarray(hq, dtype=np.float64), nq, xs, hs, keys[order],
-                      np.zeros(0, dtype=np.int64), order, lo, inv, ncell, 0.0, False)
+                      np.zeros(0, dtype=np.int64), order, lo, inv, ncell, 0.0, False,
+                      _fill_chunks())
 
 
 def transpose_csr(offsets, indices, n_cols):

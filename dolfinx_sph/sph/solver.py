@@ -22,6 +22,7 @@ import time
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit, prange
 
 from ..materials import eos_update, update_points
 from ..materials.layout import KIND_STRENGTH, P_G, P_RHO0, STRENGTH_NONE
@@ -48,6 +49,22 @@ OVERLAP_FRACTION = 0.5
 #: in a disordered, strongly compressed front they stray, and with (0.5, 2) the stability
 #: matrix's 6 km/s steel impact let 2 particles into the cells (benchmarks/stability.py).
 CONSISTENCY_BOUNDS = (0.75, 1.25)
+
+
+@njit(parallel=True, cache=True)
+def kick_drift_points(n, flags, acc, xsph, use_xsph, dt_kick, dt, v, x):
+    """v += dt_kick a for the free particles, then x += dt v (+ their XSPH correction),
+    for i < n (in place; fixed particles keep their velocity and drift with it)."""
+    dim = x.shape[1]
+    for i in prange(n):
+        free = (flags[i] & FLAG_FIXED) == 0
+        for a in range(dim):
+            if free:
+                v[i, a] += dt_kick * acc[i, a]
+            if use_xsph and free:
+                x[i, a] += dt * (v[i, a] + xsph[i, a])
+            else:
+                x[i, a] += dt * v[i, a]
 
 
 class ArtificialStress:
@@ -526,8 +543,8 @@ class SPHSolver:
         ps = self.ps
         no = ps.n_owned
         dt_kick = dt if dt_kick is None else float(dt_kick)
-        free = (ps.flags[:no] & FLAG_FIXED) == 0
-        ps.v[:no][free] += dt_kick * self.acc[free]
+        kick_drift_points(no, ps.flags, self.acc, self._xsph, self.xsph > 0.0, dt_kick, dt,
+                          ps.v, ps.x)
         if (self.account_at_force and self._v_old is not None
                 and self._v_old.shape[0] >= no):
             # kinetic energy at the force pass's time, with the mid-velocity (the FE's
@@ -536,10 +553,6 @@ class SPHSolver:
             self._kinetic_at_force = 0.5 * float(np.sum(ps.m[:no] * np.sum(vm * vm, axis=1)))
         else:
             self._kinetic_at_force = None
-        if self.xsph > 0.0:
-            ps.x[:no] += dt * (ps.v[:no] + np.where(free[:, None], self._xsph, 0.0))
-        else:
-            ps.x[:no] += dt * ps.v[:no]
         if self.alpha_u > 0.0:
             ps.e[:no] += dt * self._de
         self._dt_kick = dt_kick
