@@ -7,8 +7,8 @@ measures the other load too); the two-thread speed-up from wall time. Under mpir
 measures the distributed solver instead (one thread per rank, wall time of the slowest
 rank, ghost traffic and migration included).
 
-    /usr/bin/python3 benchmarks/sph_step.py [--large] [--steps N]
-    mpirun -n 2 /usr/bin/python3 benchmarks/sph_step.py [--large] [--steps N]
+    /usr/bin/python3 benchmarks/sph_step.py [--large] [--steps N] [--repeats R]
+    mpirun -n 2 /usr/bin/python3 benchmarks/sph_step.py [--large] [--steps N] [--repeats R]
 """
 
 import argparse
@@ -42,42 +42,48 @@ def _block(n):
     return ps, elastic_table(2700.0, 68.6e9, 26.3e9), dict(alpha=1.0, beta=2.0)
 
 
-def measure(name, make, threads, steps):
-    """Time `steps` steps after a warm-up; returns a dict of figures."""
+def measure(name, make, threads, steps, repeats):
+    """Time `repeats` blocks of `steps` steps after a warm-up and keep the fastest block
+    (the machine may be shared: the other load only ever slows a block down); returns a
+    dict of figures."""
     numba.set_num_threads(threads)
     ps, table, options = make()
     solver = SPHSolver(ps, table, **options)
     dt = solver.stable_dt()
     for _ in range(3):  # compile and warm up
         solver.step(dt)
-    for key in solver.timings:
-        solver.timings[key] = 0.0
-    builds0 = solver.neighbours.n_builds
-    t0 = time.perf_counter()
-    c0 = time.process_time()
-    for _ in range(steps):
-        solver.step(dt)
-    wall = time.perf_counter() - t0
-    cpu = time.process_time() - c0
+    best = None
+    for _ in range(repeats):
+        for key in solver.timings:
+            solver.timings[key] = 0.0
+        builds0 = solver.neighbours.n_builds
+        t0 = time.perf_counter()
+        c0 = time.process_time()
+        for _ in range(steps):
+            solver.step(dt)
+        wall = time.perf_counter() - t0
+        cpu = time.process_time() - c0
+        if best is None or wall < best[0]:
+            best = (wall, cpu, dict(solver.timings), solver.neighbours.n_builds - builds0)
+    wall, cpu, timings, rebuilds = best
     # one list build on its own, in steps: its amortised share is this over the steps
     # between rebuilds (the particles' drift against the skin sets them)
-    rebuilds = solver.neighbours.n_builds - builds0
     ps = solver.ps
     t1 = time.perf_counter()
     solver.neighbours.build(ps.x, ps.h, ps.n_owned)
     build = time.perf_counter() - t1
     n = solver.ps.n_owned
     pairs = int(solver.neighbours.offsets[-1])  # directed pairs in the list (with skin)
-    passes = solver.timings["forces"] + solver.timings["kinematics"]
+    passes = timings["forces"] + timings["kinematics"]
     out = {
         "case": name, "threads": threads, "particles": n, "steps": steps,
         "neighbours_per_particle": pairs / n,
         "particle_steps_per_s": n * steps / wall,
         "particle_steps_per_cpu_s": n * steps / cpu,
         "ns_per_pair": 1e9 * passes / (2.0 * pairs * steps),
-        "search_fraction": solver.timings["search"] / wall,
+        "search_fraction": timings["search"] / wall,
         "passes_fraction": passes / wall,
-        "material_fraction": solver.timings["material"] / wall,
+        "material_fraction": timings["material"] / wall,
         "rebuilds": rebuilds,
         "build_in_steps": build / (wall / steps),
     }
@@ -91,8 +97,9 @@ def measure(name, make, threads, steps):
     return out
 
 
-def measure_ranks(comm, name, make, steps):
-    """Time `steps` distributed steps (one thread per rank); returns a dict on rank 0."""
+def measure_ranks(comm, name, make, steps, repeats):
+    """Time `repeats` blocks of `steps` distributed steps (one thread per rank), keep the
+    fastest; returns a dict on rank 0."""
     numba.set_num_threads(1)
     ps, table, options = make()
     if comm.rank != 0:  # the layer decomposes the set from rank 0
@@ -101,12 +108,14 @@ def measure_ranks(comm, name, make, steps):
     dt = sph.stable_dt()
     for _ in range(3):
         sph.step(dt)
-    comm.Barrier()
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        sph.step(dt)
-    comm.Barrier()
-    wall = time.perf_counter() - t0
+    wall = np.inf
+    for _ in range(repeats):
+        comm.Barrier()
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            sph.step(dt)
+        comm.Barrier()
+        wall = min(wall, time.perf_counter() - t0)
     n = comm.allreduce(sph.solver.ps.n_owned)
     if comm.rank:
         return None
@@ -122,7 +131,9 @@ def main():
     """Run the cases and print the figures and the JSON line."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--large", action="store_true", help="also the 1e6-particle block")
-    parser.add_argument("--steps", type=int, default=20)
+    parser.add_argument("--steps", type=int, default=10, help="steps per timed block")
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="timed blocks per case; the fastest is reported")
     args = parser.parse_args()
     cases = [("rings", _rings), ("block1e4", lambda: _block(10**4)),
              ("block1e5", lambda: _block(10**5))]
@@ -130,14 +141,15 @@ def main():
         cases.append(("block1e6", lambda: _block(10**6)))
     comm = MPI.COMM_WORLD
     if comm.size > 1:
-        results = [measure_ranks(comm, name, make, args.steps) for name, make in cases]
+        results = [measure_ranks(comm, name, make, args.steps, args.repeats)
+                   for name, make in cases]
         if comm.rank == 0:
             print(json.dumps({"results": results}))
         return
     results = []
     for name, make in cases:
         for threads in (1, 2):
-            results.append(measure(name, make, threads, args.steps))
+            results.append(measure(name, make, threads, args.steps, args.repeats))
     summary = {"results": results}
     for name, _ in cases:
         one = [r for r in results if r["case"] == name and r["threads"] == 1][0]
