@@ -227,7 +227,7 @@ class Simulation:
             parts = [c.keep_only(~mask) if mask is not None else p
                      for c, p, mask in zip(self._virtual, parts, dropped)]
             merged = _merge_sources(parts)
-            reaction = self.particles.compute_forces(sources=merged)
+            reaction = self.particles.compute_forces(sources=merged, sources_only=True)
             forces = self._split(parts, reaction)
         self._force_sources = (parts, merged)
         t3 = clock()

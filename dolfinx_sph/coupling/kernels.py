@@ -88,6 +88,48 @@ def facet_geometry(x, facet_nodes, edges, inner_nodes, centre, size, radius, nor
 
 
 @njit(cache=True)
+def cells_in_box(x, cells, lo, hi):
+    """Indices of the cells whose bounding box overlaps the open box (lo, hi), in order.
+
+    One pass over the connectivity, without the (cells, nodes, dim) array of coordinates
+    that a vectorised test would gather every step.
+    """
+    dim = lo.shape[0]
+    keep = np.empty(cells.shape[0], dtype=np.int64)
+    found = 0
+    for c in range(cells.shape[0]):
+        overlaps = True
+        for a in range(dim):
+            cmin = np.inf
+            cmax = -np.inf
+            for k in range(cells.shape[1]):
+                value = x[cells[c, k], a]
+                cmin = min(cmin, value)
+                cmax = max(cmax, value)
+            if not (cmax > lo[a] and cmin < hi[a]):
+                overlaps = False
+                break
+        if overlaps:
+            keep[found] = c
+            found += 1
+    return keep[:found]
+
+
+@njit(cache=True)
+def cells_bounds(x, cells, lo, hi):
+    """lo, hi (dim,) out: the bounding box of the nodes of the given cells."""
+    for a in range(lo.shape[0]):
+        lo[a] = np.inf
+        hi[a] = -np.inf
+    for c in range(cells.shape[0]):
+        for k in range(cells.shape[1]):
+            for a in range(lo.shape[0]):
+                value = x[cells[c, k], a]
+                lo[a] = min(lo[a], value)
+                hi[a] = max(hi[a], value)
+
+
+@njit(cache=True)
 def reached_cells(x, cells, candidates, centre, radius, depth, facet_eps, cell_eps):
     """Largest eps over the active facets that reach each candidate cell (0: none).
 

@@ -287,8 +287,7 @@ class MatchingDegreeCoupling:
         reach = radius[active] + depth
         lo = (centre[active] - reach[:, None]).min(axis=0)
         hi = (centre[active] + reach[:, None]).max(axis=0)
-        xc = solid.x[solid.cells]
-        candidates = np.flatnonzero(np.all((xc.max(axis=1) > lo) & (xc.min(axis=1) < hi), axis=1))
+        candidates = kernels.cells_in_box(solid.x, solid.cells, lo, hi)
         cell_eps = np.zeros(len(candidates), dtype=np.int64)
         kernels.reached_cells(solid.x, solid.cells, candidates, centre[active], radius[active],
                               depth, eps[active], cell_eps)
@@ -652,12 +651,12 @@ def _inside_owned_cells(solid, xp, simplices):
     """(len(xp),) bool: the point lies inside (or on the boundary of) an owned cell."""
     inside = np.zeros(len(xp), dtype=np.bool_)
     if len(xp) and solid.num_cells:
-        xc = solid.x[solid.cells]
-        lo, hi = xc.min(axis=(0, 1)), xc.max(axis=(0, 1))
+        lo, hi = np.empty(xp.shape[1]), np.empty(xp.shape[1])
+        kernels.cells_bounds(solid.x, solid.cells, lo, hi)
         near = np.flatnonzero(np.all((xp > lo) & (xp < hi), axis=1))
         if len(near):
             plo, phi = xp[near].min(axis=0), xp[near].max(axis=0)
-            cand = np.flatnonzero(np.all((xc.max(axis=1) > plo) & (xc.min(axis=1) < phi), axis=1))
+            cand = kernels.cells_in_box(solid.x, solid.cells, plo, phi)
             hit = np.zeros(len(near), dtype=np.bool_)
             kernels.points_inside_cells(np.ascontiguousarray(xp[near]), solid.x, solid.cells,
                                         cand, simplices, -1e-12, hit)

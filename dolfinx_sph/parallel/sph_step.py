@@ -109,9 +109,10 @@ class DistributedSPH:
 
     # The three stages of step(), for a driver that interleaves other parts (the FE solid
     # and its coupling) between them; same arguments as the serial SPHSolver's.
-    def compute_forces(self, *, sources=None):
-        """Owned accelerations from owned + ghost neighbours; reactions on the sources."""
-        return self.solver.compute_forces(sources=sources)
+    def compute_forces(self, *, sources=None, sources_only=False):
+        """Owned accelerations from owned + ghost neighbours; reactions on the sources
+        (``sources_only``: see :meth:`SPHSolver.compute_forces`)."""
+        return self.solver.compute_forces(sources=sources, sources_only=sources_only)
 
     def kick_drift(self, dt, *, dt_kick=None):
         """Owned v and x, then the ghost positions and velocities (collective)."""

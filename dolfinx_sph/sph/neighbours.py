@@ -166,14 +166,18 @@ def _fill_chunks():
     return 64 * numba.get_num_threads()
 
 
-def _sorted_cells(x, n, cell_size):
+def _sorted_cells(x, n, cell_size, cover=None):
     """Cells of x[:n]: origin, 1/size, counts, sorted keys, start of each cell, order.
 
-    A dense array of cell starts is made when the grid has at most
+    The grid covers x[:n], or all points of ``cover`` (queries that are not in x must lie
+    inside it). A dense array of cell starts is made when the grid has at most
     ``_DENSE_CELLS_PER_POINT`` cells per point; otherwise rows are found by binary search
     in the sorted keys and the start array is empty.
     """
-    lo, ncell = _grid(x, n, cell_size)
+    if cover is None:
+        lo, ncell = _grid(x, n, cell_size)
+    else:
+        lo, ncell = _grid(cover, cover.shape[0], cell_size)
     inv = 1.0 / cell_size
     keys = _keys(x, 0, n, lo, inv, ncell)
     order = np.argsort(keys, kind="stable").astype(np.int64)
@@ -226,16 +230,12 @@ def cross_pairs(xq, hq, xs, hs):
     xs = np.ascontiguousarray(xs, dtype=np.float64)
     hs = np.ascontiguousarray(hs, dtype=np.float64)
     cell = 0.5 * SUPPORT * (float(hs.max()) + float(hq.max())) / _SUBCELLS
+    xq = np.ascontiguousarray(xq, dtype=np.float64)
     # the grid must cover the query points too, so that their cells are inside it
-    both = np.concatenate([xs, xq])
-    lo, ncell = _grid(both, both.shape[0], cell)
-    inv = 1.0 / cell
-    keys = _keys(xs, 0, ns, lo, inv, ncell)
-    order = np.argsort(keys, kind="stable").astype(np.int64)
-    return _build_csr(np.ascontiguousarray(xq, dtype=np.float64),
-                      np.ascontiguousarray(hq, dtype=np.float64), nq, xs, hs, keys[order],
-                      np.zeros(0, dtype=np.int64), order, lo, inv, ncell, 0.0, False,
-                      _fill_chunks())
+    lo, inv, ncell, skeys, start, order = _sorted_cells(xs, ns, cell,
+                                                        cover=np.concatenate([xs, xq]))
+    return _build_csr(xq, np.ascontiguousarray(hq, dtype=np.float64), nq, xs, hs, skeys,
+                      start, order, lo, inv, ncell, 0.0, False, _fill_chunks())
 
 
 def transpose_csr(offsets, indices, n_cols):

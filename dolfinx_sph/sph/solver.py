@@ -29,7 +29,8 @@ from ..materials.layout import KIND_STRENGTH, P_G, P_RHO0, STRENGTH_NONE
 from .equations import (PairRecord, artificial_stress, density_sum, force_pass,
                         gradient_sums, material_pass, stress_over_rho2, summation_density)
 from .kernels import SUPPORT, kernel_code, shape
-from .neighbours import VerletList, cell_sort_order, cross_pairs, neighbour_pairs
+from .neighbours import (VerletList, cell_sort_order, cross_pairs, neighbour_pairs,
+                         transpose_csr)
 from .particles import FLAG_FIXED
 from .symmetry import Images, check_planes
 
@@ -237,6 +238,9 @@ class SPHSolver:
         self._v_old = None
         self._images_old = None
         self._old_valid = False
+        self._particle_rates = None  # acc, de, xsph of the particles alone (with sources)
+        # the force pass's sources, their pairs both ways and consistency factors
+        self._source_pairs = None
         self._pairs = None  # the force pass's pairs inside the support (PairRecord)
         self._pairs_list = None  # the neighbour list they were recorded over
         self._dt_kick = 0.0
@@ -325,15 +329,26 @@ class SPHSolver:
 
     # --- the three stages -----------------------------------------------------------
 
-    def compute_forces(self, *, sources=None):
+    def compute_forces(self, *, sources=None, sources_only=False):
         """Accelerations of the owned particles at the current state (and source reactions).
 
         The state of the pass (positions, velocities, P = sigma/rho^2, R) is kept for the
         pair work of :meth:`update_material`.
 
+        Args:
+            sources: Sources (e.g. FE virtual particles) acting on the particles, or None.
+            sources_only: redo only the sources' terms on top of the last pass's particle
+                terms (the particles have not moved since: a contact mode that drops some
+                sources and computes again).
+
         Returns:
             (Ns, dim) force on each source (the exact reaction), or None without sources.
+
+        Raises:
+            RuntimeError: sources_only without a pass with sources before it.
         """
+        if sources_only:
+            return self._redo_source_forces(sources)
         self._update_neighbours(False)
         ps = self.ps
         dim = ps.dim
@@ -352,16 +367,38 @@ class SPHSolver:
                    self.alpha, self.beta, use_R, nexp, inv_wdp, self.xsph, self.alpha_u,
                    self.acc, self._de, self._xsph, False, False, record=self._pairs)
         self._pairs_list = nb.indices
-        reaction = None
-        self._force_sources = sources
-        if sources is not None and len(sources):
-            reaction = self._source_forces(sources, use_R, eps, nexp, inv_wdp)
         if self.symmetry:
             self._images_old = self._images(ps.x, ps.v)
             self._image_forces(self._images_old, use_R, nexp, inv_wdp)
+        reaction = None
+        self._force_sources = sources
+        self._particle_rates = None
+        if sources is not None and len(sources):
+            # the particles' own terms, for a redo with other sources (sources_only)
+            self._particle_rates = (self.acc.copy(), self._de.copy(), self._xsph.copy())
+            reaction = self._source_forces(sources, use_R, eps, nexp, inv_wdp)
         self._x_old = ps.x.copy()
         self._v_old = ps.v.copy()
         self._old_valid = True
+        self.timings["forces"] += time.perf_counter() - t0
+        return reaction
+
+    def _redo_source_forces(self, sources):
+        """compute_forces(sources=..., sources_only=True): the kept particle terms plus the
+        new sources' terms."""
+        if self._particle_rates is None or not self._old_valid:
+            raise RuntimeError("SPHSolver.compute_forces(sources_only=True) needs a "
+                               "compute_forces(sources=...) at the same state before it")
+        t0 = time.perf_counter()
+        acc, de, xsph = self._particle_rates
+        self.acc[:] = acc
+        self._de[:] = de
+        self._xsph[:] = xsph
+        self._force_sources = sources
+        reaction = None
+        if sources is not None and len(sources):
+            use_R, eps, nexp = self._art_stress_options()
+            reaction = self._source_forces(sources, use_R, eps, nexp, self._inv_wdp())
         self.timings["forces"] += time.perf_counter() - t0
         return reaction
 
@@ -425,9 +462,11 @@ class SPHSolver:
                        acc, self._de, self._xsph, True, False)
             if part.scale is not None:
                 self.acc += part.scale[:, None] * acc
-        # sources <- owned (reaction): the factor of particle j scales its mass in the pair
-        off, ind = cross_pairs(s.x[:, :dim], s.h, ps.x[:no], ps.h[:no])
-        off, ind = self._contact_gate(off, ind, ps.x, s, False)
+        # sources <- owned (reaction): the factor of particle j scales its mass in the pair;
+        # the same pairs seen from the sources (the pair criterion and the gate are
+        # symmetric), kept with the factors for the material pass at these positions
+        self._source_pairs = (s, off, ind, *transpose_csr(off, ind, len(s)), scale)
+        off, ind = self._source_pairs[3:5]
         force = np.zeros((len(s), dim))
         for part in parts:
             force_pass(self.kernel, dim, len(s), off, ind,
@@ -619,12 +658,19 @@ class SPHSolver:
             x_p, xs, vs_old = self._x_old, old.x, old.v
         else:
             x_p, xs, vs_old = ps.x, s.x, s.v
-        # the gate of the force pass (its positions and surface) when paired with it
-        gate = old if xs is not s.x else s
-        off, ind = cross_pairs(x_p[:no], ps.h[:no], xs[:, :dim], s.h)
-        off, ind = self._contact_gate(off, ind, x_p, gate, True)
-        # the force pass's factors when paired with it (same positions, masses, densities)
-        scale = self._source_scale(x_p, off, ind, s, xs[:, :dim])
+        kept = self._source_pairs
+        if xs is not s.x and kept is not None and kept[0] is old:
+            # paired: the force pass's pairs, gate and factors (same positions, masses and
+            # densities)
+            _, off, ind, off_t, ind_t, scale = kept
+        else:
+            # the gate of the force pass (its positions and surface) when paired with it
+            gate = old if xs is not s.x else s
+            off, ind = cross_pairs(x_p[:no], ps.h[:no], xs[:, :dim], s.h)
+            off, ind = self._contact_gate(off, ind, x_p, gate, True)
+            scale = self._source_scale(x_p, off, ind, s, xs[:, :dim])
+            off_t = ind_t = None
+        self._source_pairs = None
         # the sources' stress enters only the pass seen from them (their energy)
         Ps, Rs = (self._source_arrays(s, use_R, eps) if s.energy is not None
                   else (None, None))
@@ -647,12 +693,12 @@ class SPHSolver:
                 self._work += out[0]
         if s.energy is not None:
             # the same pairs seen from the sources (their stress, the particles' motion)
-            off, ind = cross_pairs(xs[:, :dim], s.h, x_p[:no], ps.h[:no])
-            off, ind = self._contact_gate(off, ind, x_p, gate, False)
             ns = len(s)
+            if off_t is None:
+                off_t, ind_t = transpose_csr(off, ind, ns)
             s.energy[:] = 0.0
             for part in parts:
-                material_pass(self.kernel, dim, ns, off, ind,
+                material_pass(self.kernel, dim, ns, off_t, ind_t,
                               xs, s.v, s.h, vs_old, s.rho, s.c, part.Ps, part.Rs,
                               s.p if part.pressure is None else np.zeros_like(s.p),
                               x_p, ps.v, self._scaled_masses(part.scale), ps.rho, ps.h,
