@@ -73,6 +73,31 @@ def test_source_particles_get_exact_reaction():
     assert np.allclose(f_real, f_full[idx], rtol=1e-10, atol=1e-12 * np.abs(f_full).max())
 
 
+def test_a_redo_with_fewer_sources_equals_a_full_pass_with_them():
+    """compute_forces(sources_only=True), the contact mode's second pass: the kept particle
+    terms plus the remaining sources' give the forces and reactions of a whole pass."""
+    setup = two_blocks_2d(n=8, gap_dx=0.0)
+    ps = setup.particles
+    ps.v[:, 1] = 0.3 * np.sin(300.0 * ps.x[:, 0])
+    src = ps.body == 1
+    arrays = [a[src] for a in (ps.x, ps.v, ps.m, ps.rho, ps.h, ps.c, ps.p, ps.S)]
+    keep = np.arange(int(src.sum())) % 3 != 0  # drop a third of the sources
+    solver = type(setup.solver())(ps.select(~src), setup.table, alpha=1.0, beta=2.0)
+    with pytest.raises(RuntimeError, match="sources_only"):
+        solver.compute_forces(sources=Sources(*arrays), sources_only=True)
+    solver.compute_forces(sources=Sources(*arrays))
+    redo = solver.compute_forces(sources=Sources(*(a[keep] for a in arrays)),
+                                 sources_only=True)
+    fresh = type(solver)(ps.select(~src), setup.table, alpha=1.0, beta=2.0)
+    whole = fresh.compute_forces(sources=Sources(*(a[keep] for a in arrays)))
+    scale = np.abs(fresh.acc).max()
+    assert np.abs(solver.acc - fresh.acc).max() <= 1e-12 * scale
+    assert np.abs(redo - whole).max() <= 1e-12 * np.abs(whole).max()
+    # and the reactions still balance the forces on the particles
+    total = (solver.ps.m[:, None] * solver.acc).sum(axis=0) + redo.sum(axis=0)
+    assert np.abs(total).max() <= 1e-12 * np.abs(redo).sum()
+
+
 def test_contact_sources_act_only_once_the_particle_volume_reaches_the_face():
     """Sources with a face (contact): a particle interacts with them only while its height
     above the face is below half its spacing; the reactions stay exact."""

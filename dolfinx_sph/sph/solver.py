@@ -238,7 +238,9 @@ class SPHSolver:
         self._v_old = None
         self._images_old = None
         self._old_valid = False
-        self._particle_rates = None  # acc, de, xsph of the particles alone (with sources)
+        # acc, de, xsph of the particles alone at the last force pass ((): no source added
+        # to them; None: no force pass at the current positions)
+        self._particle_rates = None
         # the force pass's sources, their pairs both ways and consistency factors
         self._source_pairs = None
         self._pairs = None  # the force pass's pairs inside the support (PairRecord)
@@ -372,9 +374,10 @@ class SPHSolver:
             self._image_forces(self._images_old, use_R, nexp, inv_wdp)
         reaction = None
         self._force_sources = sources
-        self._particle_rates = None
+        # the particles' own terms, for a redo with other sources (sources_only); empty
+        # when no source added to them (a rank without sources)
+        self._particle_rates = ()
         if sources is not None and len(sources):
-            # the particles' own terms, for a redo with other sources (sources_only)
             self._particle_rates = (self.acc.copy(), self._de.copy(), self._xsph.copy())
             reaction = self._source_forces(sources, use_R, eps, nexp, inv_wdp)
         self._x_old = ps.x.copy()
@@ -386,14 +389,15 @@ class SPHSolver:
     def _redo_source_forces(self, sources):
         """compute_forces(sources=..., sources_only=True): the kept particle terms plus the
         new sources' terms."""
-        if self._particle_rates is None or not self._old_valid:
+        if self._particle_rates is None:
             raise RuntimeError("SPHSolver.compute_forces(sources_only=True) needs a "
                                "compute_forces(sources=...) at the same state before it")
         t0 = time.perf_counter()
-        acc, de, xsph = self._particle_rates
-        self.acc[:] = acc
-        self._de[:] = de
-        self._xsph[:] = xsph
+        if self._particle_rates:
+            acc, de, xsph = self._particle_rates
+            self.acc[:] = acc
+            self._de[:] = de
+            self._xsph[:] = xsph
         self._force_sources = sources
         reaction = None
         if sources is not None and len(sources):
@@ -582,6 +586,7 @@ class SPHSolver:
         ps = self.ps
         no = ps.n_owned
         dt_kick = dt if dt_kick is None else float(dt_kick)
+        self._particle_rates = None  # the particles move: no redo of the force pass
         kick_drift_points(no, ps.flags, self.acc, self._xsph, self.xsph > 0.0, dt_kick, dt,
                           ps.v, ps.x)
         if (self.account_at_force and self._v_old is not None
@@ -619,7 +624,9 @@ class SPHSolver:
                              f"{ps.x.shape} of the particles' positions; got {x.shape}, "
                              f"{v.shape}")
         self._x_old, self._v_old = x, v
-        self._pairs_list = None  # recorded over the particles before the re-plan
+        # recorded over the particles before the re-plan
+        self._pairs_list = None
+        self._source_pairs = None
         self._update_neighbours(True)  # the list over the new particles
         self._stress_terms()  # rho, p, S are still those of the force pass
         if self.symmetry:
@@ -659,7 +666,8 @@ class SPHSolver:
         else:
             x_p, xs, vs_old = ps.x, s.x, s.v
         kept = self._source_pairs
-        if xs is not s.x and kept is not None and kept[0] is old:
+        if (xs is not s.x and kept is not None and kept[0] is old
+                and len(kept[1]) == no + 1):
             # paired: the force pass's pairs, gate and factors (same positions, masses and
             # densities)
             _, off, ind, off_t, ind_t, scale = kept
