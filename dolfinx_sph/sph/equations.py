@@ -165,6 +165,22 @@ def _viscosity(alpha, beta, vr, r2, hij, ci, cj, rhoi, rhoj):
 
 
 @njit(inline="always")
+def _matvec(dim, T, k, v0, v1, v2):
+    """The first dim components of T[k] . v for a (N, dim, dim) tensor array T."""
+    r0 = T[k, 0, 0] * v0
+    r1 = 0.0
+    r2 = 0.0
+    if dim >= 2:
+        r0 += T[k, 0, 1] * v1
+        r1 = T[k, 1, 0] * v0 + T[k, 1, 1] * v1
+    if dim == 3:
+        r0 += T[k, 0, 2] * v2
+        r1 += T[k, 1, 2] * v2
+        r2 = T[k, 2, 0] * v0 + T[k, 2, 1] * v1 + T[k, 2, 2] * v2
+    return r0, r1, r2
+
+
+@njit(inline="always")
 def _stress_factor(kind, dim, q, inv_wdp, n_exp):
     """f_ij^n = (W(r_ij) / W(dp))^n of the artificial stress."""
     f = shape(kind, dim, q) * inv_wdp
@@ -266,28 +282,10 @@ def specialised(kind, dim):
                 sp1 += mF * d1
                 sp2 += mF * d2
                 # the neighbour's stress term P_j . x_ij
-                t0 = Pn[j, 0, 0] * d0
-                t1 = 0.0
-                t2 = 0.0
-                if dim >= 2:
-                    t0 += Pn[j, 0, 1] * d1
-                    t1 = Pn[j, 1, 0] * d0 + Pn[j, 1, 1] * d1
-                if dim == 3:
-                    t0 += Pn[j, 0, 2] * d2
-                    t1 += Pn[j, 1, 2] * d2
-                    t2 = Pn[j, 2, 0] * d0 + Pn[j, 2, 1] * d1 + Pn[j, 2, 2] * d2
+                t0, t1, t2 = _matvec(dim, Pn, j, d0, d1, d2)
                 if use_R:
                     fn = _stress_factor(kind, dim, q, inv_wdp, n_exp)
-                    s0 = Rn[j, 0, 0] * d0
-                    s1 = 0.0
-                    s2 = 0.0
-                    if dim >= 2:
-                        s0 += Rn[j, 0, 1] * d1
-                        s1 = Rn[j, 1, 0] * d0 + Rn[j, 1, 1] * d1
-                    if dim == 3:
-                        s0 += Rn[j, 0, 2] * d2
-                        s1 += Rn[j, 1, 2] * d2
-                        s2 = Rn[j, 2, 0] * d0 + Rn[j, 2, 1] * d1 + Rn[j, 2, 2] * d2
+                    s0, s1, s2 = _matvec(dim, Rn, j, d0, d1, d2)
                     t0 += fn * s0
                     t1 += fn * s1
                     t2 += fn * s2
@@ -322,23 +320,15 @@ def specialised(kind, dim):
             if record:
                 pair_count[i] = found - offsets[i]
             # the query's own P_i (and R_i) on the summed m_j F x_ij
-            a0 += Pq[i, 0, 0] * sp0
-            if dim >= 2:
-                a0 += Pq[i, 0, 1] * sp1
-                a1 += Pq[i, 1, 0] * sp0 + Pq[i, 1, 1] * sp1
-            if dim == 3:
-                a0 += Pq[i, 0, 2] * sp2
-                a1 += Pq[i, 1, 2] * sp2
-                a2 += Pq[i, 2, 0] * sp0 + Pq[i, 2, 1] * sp1 + Pq[i, 2, 2] * sp2
+            p0, p1, p2 = _matvec(dim, Pq, i, sp0, sp1, sp2)
+            a0 += p0
+            a1 += p1
+            a2 += p2
             if use_R:
-                a0 += Rq[i, 0, 0] * sr0
-                if dim >= 2:
-                    a0 += Rq[i, 0, 1] * sr1
-                    a1 += Rq[i, 1, 0] * sr0 + Rq[i, 1, 1] * sr1
-                if dim == 3:
-                    a0 += Rq[i, 0, 2] * sr2
-                    a1 += Rq[i, 1, 2] * sr2
-                    a2 += Rq[i, 2, 0] * sr0 + Rq[i, 2, 1] * sr1 + Rq[i, 2, 2] * sr2
+                p0, p1, p2 = _matvec(dim, Rq, i, sr0, sr1, sr2)
+                a0 += p0
+                a1 += p1
+                a2 += p2
             scale = mq[i] if as_force else 1.0
             if not accumulate:
                 for a in range(dim):

@@ -138,16 +138,17 @@ def _search_one(i, xq, hq, x, h, sorted_keys, cell_start, order, lo, inv_cell, n
 def _build_csr(xq, hq, n_query, x, h, sorted_keys, cell_start, order, lo, inv_cell, ncell,
                skin, self_exclude, n_chunks):
     counts = np.zeros(n_query + 1, dtype=np.int64)
-    most = np.zeros(n_query, dtype=np.int64)
+    candidates = np.zeros(n_query, dtype=np.int64)
     none = np.empty(0, dtype=np.int64)
     for i in prange(n_query):
         exclude = i if self_exclude else -1
-        counts[i + 1], most[i] = _search_one(i, xq, hq, x, h, sorted_keys, cell_start, order,
-                                             lo, inv_cell, ncell, skin, exclude, none)
+        counts[i + 1], candidates[i] = _search_one(i, xq, hq, x, h, sorted_keys, cell_start, order,
+                                                   lo, inv_cell, ncell, skin, exclude,
+                                                   none)
     offsets = np.cumsum(counts)
     indices = np.empty(offsets[n_query], dtype=np.int64)
     # the fill pass in chunks, each with a scratch row of one slot per candidate
-    width = max(most.max(), 1) if n_query else 1
+    width = max(candidates.max(), 1) if n_query else 1
     n_chunks = min(n_chunks, n_query)
     for c in prange(n_chunks):
         scratch = np.empty(width, dtype=np.int64)

@@ -169,6 +169,19 @@ class _SourcePart(NamedTuple):
     pressure: object
 
 
+class _SourcePairs(NamedTuple):
+    """The source pairs of a force pass, kept for the material pass at its positions: the
+    sources, their pairs from the particles (off, ind) and from the sources (off_t, ind_t:
+    the transpose) after the contact gate, and the consistency factors (None: all 1)."""
+
+    sources: object
+    off: np.ndarray
+    ind: np.ndarray
+    off_t: np.ndarray
+    ind_t: np.ndarray
+    scale: object
+
+
 class SPHSolver:
     """Explicit SPH solver on a ParticleSet (serial; ghosts supplied by the MPI layer).
 
@@ -241,8 +254,7 @@ class SPHSolver:
         # acc, de, xsph of the particles alone at the last force pass ((): no source added
         # to them; None: no force pass at the current positions)
         self._particle_rates = None
-        # the force pass's sources, their pairs both ways and consistency factors
-        self._source_pairs = None
+        self._source_pairs = None  # _SourcePairs of the last force pass
         self._pairs = None  # the force pass's pairs inside the support (PairRecord)
         self._pairs_list = None  # the neighbour list they were recorded over
         self._dt_kick = 0.0
@@ -469,11 +481,11 @@ class SPHSolver:
         # sources <- owned (reaction): the factor of particle j scales its mass in the pair;
         # the same pairs seen from the sources (the pair criterion and the gate are
         # symmetric), kept with the factors for the material pass at these positions
-        self._source_pairs = (s, off, ind, *transpose_csr(off, ind, len(s)), scale)
-        off, ind = self._source_pairs[3:5]
+        pairs = _SourcePairs(s, off, ind, *transpose_csr(off, ind, len(s)), scale)
+        self._source_pairs = pairs
         force = np.zeros((len(s), dim))
         for part in parts:
-            force_pass(self.kernel, dim, len(s), off, ind,
+            force_pass(self.kernel, dim, len(s), pairs.off_t, pairs.ind_t,
                        s.x, s.v, s.m, s.rho, s.h, s.c, part.Ps, part.Rs, s.e, s.p,
                        ps.x, ps.v, self._scaled_masses(part.scale), ps.rho, ps.h, ps.c,
                        part.P, part.R, ps.e, ps.p,
@@ -666,8 +678,8 @@ class SPHSolver:
         else:
             x_p, xs, vs_old = ps.x, s.x, s.v
         kept = self._source_pairs
-        if (xs is not s.x and kept is not None and kept[0] is old
-                and len(kept[1]) == no + 1):
+        if (xs is not s.x and kept is not None and kept.sources is old
+                and len(kept.off) == no + 1):
             # paired: the force pass's pairs, gate and factors (same positions, masses and
             # densities)
             _, off, ind, off_t, ind_t, scale = kept
