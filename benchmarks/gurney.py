@@ -27,7 +27,7 @@ import numpy as np
 from mpi4py import MPI
 
 from dolfinx_sph import ExplicitSolid, Simulation, tag_boundary_facets
-from dolfinx_sph.coupling import MatchingDegreeCoupling
+from dolfinx_sph.coupling import MasterSlaveCoupling, MatchingDegreeCoupling
 from dolfinx_sph.detonation import InitiationPoint, ProgrammedBurn
 from dolfinx_sph.fe.shapes import annulus
 from dolfinx_sph.materials import (Material, MaterialTable, hmx_jo9159_proxy,
@@ -50,7 +50,7 @@ def gurney_velocity(M, C, *, constant=GURNEY_HMX):
 
 
 def cylinder(dx, *, radius=RADIUS, wall=WALL, cell_ratio=2.0, product_density=True,
-             strength=False, transfer="volume", comm=MPI.COMM_SELF):
+             strength=False, transfer="volume", guard=True, comm=MPI.COMM_SELF):
     """The scene: solid ring, particle disc with its burn, the coupling and the Simulation.
 
     Args:
@@ -66,6 +66,8 @@ def cylinder(dx, *, radius=RADIUS, wall=WALL, cell_ratio=2.0, product_density=Tr
             assumes; the strength took 4 % off the velocity at dx = 0.5 to 0.7 mm).
         transfer: the coupling's force transfer ("volume": N^T f, exact interface power;
             "surface": the coupling's default, which gained 5-18 % energy here).
+        guard: also the master-slave push-back on the inner facets, a non-penetration
+            backstop (demos/detonation_cylinder.py; False: the coupling alone).
         comm: the mesh's communicator (the coupling is serial: COMM_SELF).
 
     Returns:
@@ -90,7 +92,8 @@ def cylinder(dx, *, radius=RADIUS, wall=WALL, cell_ratio=2.0, product_density=Tr
     coupling = MatchingDegreeCoupling(
         solid, sph, tags, 1, transfer=transfer,
         virtual_density="particles" if product_density else "cell")
-    sim = Simulation(solid=solid, particles=sph, couplings=[coupling])
+    couplings = [coupling] + ([MasterSlaveCoupling(solid, sph, tags, 1)] if guard else [])
+    sim = Simulation(solid=solid, particles=sph, couplings=couplings)
     M = steel.rho0 * np.pi * ((radius + wall) ** 2 - radius ** 2)
     C = float(np.sum(ps.m))
     return {"sim": sim, "solid": solid, "sph": sph, "burn": burn, "coupling": coupling,
@@ -185,6 +188,8 @@ def main(argv=None):
                         help="final mean wall radius over its initial value")
     parser.add_argument("--strength", action="store_true",
                         help="give the wall the 304 proxy's Johnson-Cook strength")
+    parser.add_argument("--no-guard", dest="guard", action="store_false",
+                        help="the coupling alone, without the non-penetration guard")
     parser.add_argument("--threads", type=int, default=1,
                         help="numba threads (1: steady timings on a shared machine, where "
                              "idle threads spin and multiply the CPU time)")
@@ -199,7 +204,8 @@ def main(argv=None):
     run(1e-3, expansion=1.01)  # compile the kernels outside the timed runs
     rows = []
     for dx_mm in args.resolutions:
-        r = run(dx_mm * 1e-3, expansion=args.expansion, strength=args.strength)
+        r = run(dx_mm * 1e-3, expansion=args.expansion, strength=args.strength,
+                guard=args.guard)
         rows.append(r)
         print(f"dx {dx_mm:.3f} mm: {r['particles']} particles, {r['cells']} cells, "
               f"{r['steps']} steps, V = {r['V']:.0f} m/s, Gurney {r['V_gurney']:.0f} m/s, "

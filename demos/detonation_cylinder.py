@@ -14,7 +14,12 @@ Geometry (usual cylinder-test proportions, chosen here since the source gives no
 charge diameter 20 mm, length 60 mm (3 diameters), wall 2 mm, walls as long as the charge.
 Coupling: the matching-degree coupling with virtual particles at the products' density
 (``virtual_density="particles"``) and the variational force transfer, as in
-benchmarks/gurney.py (docs/detonation.md says why).
+benchmarks/gurney.py (docs/detonation.md says why). The walls' inner faces also carry a
+non-penetration guard (the master-slave push-back: a product particle found behind an inner
+facet is put back on it with a momentum-conserving plastic impulse, its energy accounted);
+``--no-guard`` runs the coupling alone. The smoothing length of the products is bounded by
+4 initial h (``h_max``): products venting round the wall ends into vacuum would grow it
+without limit.
 
 Writes into --output: history.csv (outer wall position at the collision and the quarter
 planes, detonation-front and collision-site positions, energies), cut_05us.png,
@@ -37,7 +42,7 @@ import numpy as np
 from mpi4py import MPI
 
 from dolfinx_sph import ExplicitSolid, Simulation, tag_boundary_facets
-from dolfinx_sph.coupling import MatchingDegreeCoupling
+from dolfinx_sph.coupling import MasterSlaveCoupling, MatchingDegreeCoupling
 from dolfinx_sph.detonation import InitiationPoint, ProgrammedBurn
 from dolfinx_sph.fe.shapes import box_geometry, from_pieces, tube
 from dolfinx_sph.io import ParticleOutput, XDMFOutput
@@ -54,6 +59,10 @@ CUTS = (5e-6, 10e-6, 17e-6)
 QUICK_END = 8e-6
 #: Particles across the charge in --quick runs, by dimension.
 QUICK_ACROSS = {2: 20, 3: 10}
+#: Facet tags: the walls' inner faces, and every other wall face.
+INNER, OTHER = 1, 2
+#: Bound of the products' smoothing length, in initial smoothing lengths (h_max).
+H_MAX_FACTOR = 4.0
 
 
 def parse_args(argv=None):
@@ -66,11 +75,14 @@ def parse_args(argv=None):
     parser.add_argument("--output", default="output/detonation_cylinder")
     parser.add_argument("--quick", action="store_true",
                         help="coarse run: 20 particles across, to 8 us (under a minute)")
+    parser.add_argument("--no-guard", dest="guard", action="store_false",
+                        help="no non-penetration guard on the inner faces (the coupling alone)")
     return parser.parse_args(argv)
 
 
-def build(n_across, dim):
-    """Mesh (two walls in 2-D, a tube in 3-D), particles, burn, coupling, Simulation."""
+def build(n_across, dim, *, guard=True):
+    """Mesh (two walls in 2-D, a tube in 3-D), particles, burn, coupling, Simulation; the
+    last item is the non-penetration guard (None without ``guard``)."""
     dx = 2.0 * RADIUS / n_across
     cell = 2.0 * dx  # FE cell size along the walls (L/dx = 2)
     n_axial = int(round(LENGTH / cell))
@@ -90,17 +102,22 @@ def build(n_across, dim):
         ps = cylinder([0.0, 0.0, 0.5 * LENGTH], r_charge, LENGTH, dx, hmx.rho0,
                       e0=hmx.e_initial)
     # every wall face couples: products also flow round the wall ends
-    tags = tag_boundary_facets(mesh, {1: lambda x: np.full(x.shape[1], True)})
+    tags = tag_boundary_facets(mesh, {OTHER: lambda x: np.full(x.shape[1], True),
+                                      INNER: lambda x: np.isclose(radial(x[:dim].T), RADIUS)})
     solid = ExplicitSolid(mesh, steel)
     table = MaterialTable([hmx])
     ends = [np.zeros(dim), np.zeros(dim)]
     ends[1][dim - 1] = LENGTH
     burn = ProgrammedBurn(ps, table, initiations=[InitiationPoint(e) for e in ends])
-    sph = SPHSolver(ps, table, burn=burn, evolve_h=True)
-    coupling = MatchingDegreeCoupling(solid, sph, tags, 1, transfer="volume",
+    sph = SPHSolver(ps, table, burn=burn, evolve_h=True,
+                    h_max=H_MAX_FACTOR * float(ps.h.max()))
+    coupling = MatchingDegreeCoupling(solid, sph, tags, (INNER, OTHER), transfer="volume",
                                       virtual_density="particles")
-    sim = Simulation(solid=solid, particles=sph, couplings=[coupling])
-    return sim, solid, sph, coupling, dx, steel, hmx
+    couplings = [coupling]
+    if guard:
+        couplings.append(MasterSlaveCoupling(solid, sph, tags, INNER))
+    sim = Simulation(solid=solid, particles=sph, couplings=couplings)
+    return sim, solid, sph, coupling, dx, steel, hmx, couplings[1] if guard else None
 
 
 def radial(x):
@@ -141,18 +158,57 @@ def inner_profile(solid, side):
     return z, r
 
 
-def crossed_walls(solid, ps, vented):
+def inner_radius(solid, x, side):
+    """Radius of one wall's inner nodes interpolated at the points x: along the height
+    between axial layers (2-D: the wall is a line there), and in 3-D also around the tube
+    between the nodes of a layer, so that a tube that bulges unevenly around its
+    circumference is followed node by node (the layer's mean radius is not enough: a
+    point can be beyond its mean and still short of the wall). The flat facets between
+    the nodes lie inside this radius: a point on them does not count as beyond.
+
+    Returns:
+        (radius at each point, axial range of the wall's inner surface).
+    """
+    z, r = inner_profile(solid, side)
+    if x.shape[1] == 2:
+        return np.interp(x[:, -1], z, r), (z.min(), z.max())
+    X, cur = solid.X0, solid.x
+    on = np.flatnonzero(np.isclose(radial(X), RADIUS))
+    layer = np.unique(np.round(X[on, -1] / LENGTH, 9), return_inverse=True)[1]
+    angle = np.arctan2(x[:, 1], x[:, 0])
+    # the radius of every layer at every point's angle (layers x points)
+    around = np.empty((len(z), len(x)))
+    for k in range(len(z)):
+        nodes = on[layer == k]
+        theta = np.arctan2(cur[nodes, 1], cur[nodes, 0])
+        around[k] = np.interp(angle, theta, radial(cur[nodes]), period=2.0 * np.pi)
+    upper = np.clip(np.searchsorted(z, x[:, -1]), 1, len(z) - 1)
+    w = np.clip((x[:, -1] - z[upper - 1]) / (z[upper] - z[upper - 1]), 0.0, 1.0)
+    points = np.arange(len(x))
+    return ((1.0 - w) * around[upper - 1, points] + w * around[upper, points],
+            (z.min(), z.max()))
+
+
+#: Margin of the "beyond the inner surface" test, in particle spacings: the interpolated
+#: surface of :func:`inner_radius` is exact only at the nodes (a 3-D layer's nodes do not
+#: stay at one height), and particles put back on a facet sat up to 0.2 % of a spacing
+#: beyond it; a particle partly inside the wall is counted exactly, as inside a cell.
+BEYOND_MARGIN = 0.01
+
+
+def crossed_walls(solid, ps, vented, dx):
     """Particles that went through a wall: beyond its inner surface at their height
-    without having left the charge round the ends of the walls (``vented``, by global id,
-    updated here: a particle beyond the end of a wall is marked for good)."""
+    (:func:`inner_radius`, by more than :data:`BEYOND_MARGIN` dx) without having left the
+    charge round the ends of the walls (``vented``, by global id, updated here: a
+    particle beyond the end of a wall is marked for good)."""
     n = ps.n_owned
     x, gid = ps.x[:n], ps.gid[:n]
     count = 0
     for side, mine in enumerate(_sides(x)):
-        zs, rs = inner_profile(solid, side)
-        beside = (x[:, -1] > zs.min()) & (x[:, -1] < zs.max())
+        r_inner, (z_low, z_high) = inner_radius(solid, x, side)
+        beside = (x[:, -1] > z_low) & (x[:, -1] < z_high)
         vented[gid[~beside & mine]] = True
-        beyond = mine & beside & (radial(x) > np.interp(x[:, -1], zs, rs))
+        beyond = mine & beside & (radial(x) > r_inner + BEYOND_MARGIN * dx)
         count += int(np.sum(beyond & ~vented[gid]))
     return count
 
@@ -223,7 +279,8 @@ def main(argv=None):
     t_end = min(args.t_end, QUICK_END) if args.quick else args.t_end
     out = args.output
     os.makedirs(out, exist_ok=True)
-    sim, solid, sph, coupling, dx, steel, hmx = build(n_across, args.dim)
+    sim, solid, sph, coupling, dx, steel, hmx, guard = build(n_across, args.dim,
+                                                             guard=args.guard)
     ps = sph.ps
     mid, quarter = outer_nodes(solid, 0.5 * LENGTH), outer_nodes(solid, 0.25 * LENGTH)
     xdmf = XDMFOutput(solid, os.path.join(out, "shell.xdmf"),
@@ -233,7 +290,8 @@ def main(argv=None):
                            comm=MPI.COMM_SELF)
     energy0 = sim.energy()
     rows, cuts_done, inside, crossed = [], set(), 0, 0
-    now_crossed = now_inside = 0
+    now_crossed = now_inside = now_pushed = pushed = pushed_steps = 0
+    guard_impulse = 0.0
     vented = np.zeros(int(ps.gid[:ps.n_owned].max()) + 1, dtype=bool)
     next_write, write_every = 0.0, 1e-6
     start = time.perf_counter()
@@ -248,6 +306,7 @@ def main(argv=None):
                                                         solid.v[quarter]).mean()),
                      "front_bottom": lo, "front_top": hi, "peak_y": peak,
                      "through_shell": now_crossed, "inside_cells": now_inside,
+                     "pushed_back": now_pushed,
                      "energy_total": e["total"], "fe_kinetic": e["fe_kinetic"],
                      "sph_kinetic": e["sph_kinetic"], "sph_internal": e["sph_internal"]})
         if t >= next_write - 1e-15:
@@ -266,8 +325,12 @@ def main(argv=None):
                 dt = tc - t
         sim.step(dt)
         now_inside = coupling.penetrations()
-        now_crossed = crossed_walls(solid, ps, vented)
+        now_crossed = crossed_walls(solid, ps, vented, dx)
         inside, crossed = max(inside, now_inside), max(crossed, now_crossed)
+        if guard is not None:
+            now_pushed = guard.diagnostics["penetrations"]
+            pushed, pushed_steps = max(pushed, now_pushed), pushed_steps + (now_pushed > 0)
+            guard_impulse += guard.diagnostics["impulse"]
         if not np.isfinite(ps.x[:ps.n_owned]).all() or not np.isfinite(solid.v).all():
             raise FloatingPointError(f"NaN at t = {sim.t:.3e} s")
     wall_time = time.perf_counter() - start
@@ -296,7 +359,11 @@ def main(argv=None):
         "x_mid": float(h["x_mid"][-1]), "x_quarter": float(h["x_quarter"][-1]),
         "gurney": float(v_gurney), "dim": args.dim, "t_collision": t_collision,
         "t_collision_expected": 0.5 * LENGTH / hmx.eos.D_cj,
-        "crossings": crossed, "inside_cells_max": inside,
+        "crossings": crossed, "inside_cells_max": inside, "guard": guard is not None,
+        "pushed_back_max": pushed, "pushed_back_steps": pushed_steps,
+        # what the guard gave the walls, against the outward momentum they have
+        "guard_impulse_share": guard_impulse / float(np.sum(
+            solid.mass * radial_velocity(solid.x, solid.v))),
         "vented": int(vented.sum()),
         "energy_error": energy["total"] / energy0["total"] - 1.0,
         "wall_time": wall_time, "steps": sim.step_count, "particles": ps.n_owned,
@@ -357,6 +424,11 @@ def _summary(out, f, t_end, n_across):
         f"{f['gurney']:.0f} m/s |",
         f"| particles through the shell (max at any step) | {f['crossings']} |",
         f"| particles inside FE cells (max at any step) | {f['inside_cells_max']} |",
+        *([f"| put back by the guard (max per step; steps with any) | "
+           f"{f['pushed_back_max']}; {f['pushed_back_steps']} of {f['steps']} |",
+           f"| the guard's impulse (of the walls' outward momentum) | "
+           f"{f['guard_impulse_share']:.2e} |"] if f["guard"] else
+          ["| non-penetration guard | off (--no-guard) |"]),
         f"| particles vented round the wall ends | {f['vented']} |",
         f"| energy balance (total drift) | {f['energy_error']:+.3%} |", ""]
     with open(os.path.join(out, "summary.md"), "w") as fh:

@@ -97,6 +97,57 @@ def test_particles_pushed_back_from_3d_facets(cell, record_property):
     _assert_pushed_back(solid, worst)
 
 
+def _one_slave_on_a_segment(slave_velocity, dt):
+    """push_back on one slave 0.01 behind the segment (0,0)-(1,0) (outward normal +y,
+    nodal masses 2 and 3, node 1 moving up at 0.1): the figures after one sweep."""
+    from dolfinx_sph.coupling.slave import push_back
+    xs, vs, ms = np.array([[0.3, -0.01]]), np.array([slave_velocity], float), np.array([0.5])
+    xm, vm, mm = np.array([[0.0, 0.0], [1.0, 0.0]]), np.array([[0.0, 0.0], [0.0, 0.1]]), \
+        np.array([2.0, 3.0])
+
+    def state():
+        # momentum, kinetic energy, centre of mass x total mass, relative normal velocity
+        # in the frame the impulse is computed in (the facet point and normal before it)
+        return (ms @ vs + mm @ vm, 0.5 * (ms @ (vs ** 2).sum(1) + mm @ (vm ** 2).sum(1)),
+                ms @ xs + mm @ xm, vs[0, 1] - 0.7 * vm[0, 1] - 0.3 * vm[1, 1])
+
+    before = state()
+    count, impulse = push_back(xs, vs, ms, np.array([0]), np.array([-1]), xm, vm, mm,
+                               np.array([[0, 1]]), np.array([0]), np.array([[0.0, 1.0]]),
+                               np.array([1.0]), dt, True)
+    after = state()
+    edge = xm[1] - xm[0]
+    gap = (xs[0] - xm[0]) @ (np.array([-edge[1], edge[0]]) / np.linalg.norm(edge))
+    return count, impulse, before, after, gap, vs[0]
+
+
+@pytest.mark.parametrize("velocity, dt", [([0.5, -2.0], 1e-3), ([0.5, -2.0], 0.1),
+                                          ([0.5, 2.0], 1e-3)],
+                         ids=["stopped", "landed", "moving-out"])
+def test_push_back_closes_the_gap_and_never_adds_energy(velocity, dt):
+    """One sweep puts the slave PUSH_MARGIN facet lengths outside the moved facet, with
+    the centre of mass and the momentum unchanged to round-off and the tangential velocity
+    kept (frictionless). The normal impulse is the one whose drift would have landed the
+    slave on the facet (gap 0.01 over dt = 0.1: the relative normal velocity rises by
+    0.1 m/s), bounded by the one that stops the approach (dt = 1e-3: it would be 10 m/s
+    against an approach of 2.03 m/s); a slave already moving out gets none. The kinetic
+    energy never rises."""
+    from dolfinx_sph.coupling.slave import PUSH_MARGIN
+    count, impulse, before, after, gap, v_slave = _one_slave_on_a_segment(velocity, dt)
+    assert count == 1
+    assert gap == pytest.approx(PUSH_MARGIN, abs=1e-15)
+    assert np.abs(after[0] - before[0]).max() <= 1e-15
+    assert np.abs(after[2] - before[2]).max() <= 1e-15
+    assert v_slave[0] == 0.5
+    assert after[1] <= before[1]
+    if velocity[1] > 0.0:
+        assert impulse == 0.0 and after[1] == before[1] and v_slave[1] == 2.0
+    elif dt == 0.1:
+        assert after[3] == pytest.approx(before[3] + 0.01 / dt, rel=1e-12)
+    else:
+        assert impulse > 0.0 and abs(after[3]) <= 1e-14
+
+
 def two_bars(length, cells, width_cells, comm=MPI.COMM_WORLD):
     """Two identical bars [0, L] and [L, 2L] of one quad mesh, touching with separate nodes;
     tags 1 / 2 on the touching faces of bar 1 / 2, 3 on the lateral faces."""

@@ -28,3 +28,21 @@ def test_detonation_cylinder_quick(tmp_path):
     assert {"history.csv", "summary.md", "cut_05us.png", "wall_radius.png",
             "collision.png", "shell.xdmf", "particles.pvd"} <= written
     assert np.isfinite(figures["wall_time"])
+    # the guard is a backstop: the coupling carries the walls (the guard's impulse is
+    # 0.5 % of the walls' momentum at 40 across, docs/detonation.md)
+    assert figures["guard"] and figures["guard_impulse_share"] < 0.05
+
+
+@pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="the FE-SPH coupling is serial so far")
+def test_detonation_cylinder_3d_quick_holds_its_charge(tmp_path):
+    """The full 3-D cylinder at 10 particles across (h = 2.6 mm against a 2 mm wall of
+    1 mm cells, where the coupling alone let 448 particles into the wall): with the
+    guard no particle is through the shell or inside a cell at any step, the collision
+    plane's wall moves out faster than the quarter plane's, and the energy closes within
+    5 %."""
+    demo = load_script("demos", "detonation_cylinder")
+    figures = demo.main(["--dim", "3", "--quick", "--output", str(tmp_path)])
+    assert figures["finite"]
+    assert figures["crossings"] == 0 and figures["inside_cells_max"] == 0
+    assert figures["v_mid"] > figures["v_quarter"] > 0.0
+    assert abs(figures["energy_error"]) < 0.05

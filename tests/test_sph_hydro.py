@@ -75,3 +75,56 @@ def test_noh_post_shock_density_and_energy():
     # the pair work is the exact counterpart of the pair forces
     e1 = solver.kinetic_energy() + solver.internal_energy()
     assert abs(e1 - e0) <= 1e-12 * e0
+
+
+def _expanding_slab(h_max_factor):
+    """A 1-D slab of ideal gas (gamma 1.4) at rest, free at both ends, expanding into
+    vacuum with evolving h for 5 crossing times of a spacing at the sound speed."""
+    from dolfinx_sph.materials import Material, MaterialTable
+    from dolfinx_sph.materials.eos import IdealGasEOS
+    from dolfinx_sph.sph import SPHSolver, box
+
+    gas = Material("gas", 1.0, IdealGasEOS(gamma=1.4))
+    dx = 0.01
+    ps = box([0.0], [1.0], dx, gas.rho0, e0=2.5e5)  # p = 1e5 Pa, c = 374 m/s
+    h0 = float(ps.h.max())
+    h_max = None if h_max_factor is None else h_max_factor * h0
+    solver = SPHSolver(ps, MaterialTable([gas]), evolve_h=True, h_max=h_max)
+    energy0 = solver.kinetic_energy() + solver.internal_energy()
+    solver.run(40 * dx / 374.0)
+    energy = solver.kinetic_energy() + solver.internal_energy()
+    return solver.ps, h0, h_max, energy / energy0 - 1.0
+
+
+def test_h_max_bounds_the_smoothing_length_of_a_gas_expanding_into_vacuum():
+    """Without the bound the edge particles' h grows past 40 h0 in the run (their support
+    spans the slab); with h_max = 2 h0 no h exceeds it and the edge particles sit at it,
+    every density stays positive, the energy K + U is conserved to round-off as without
+    the bound (the pair work does not depend on h), the interior beyond the rarefaction
+    head (c0 t = 0.4 m from the edges) stays at rest at rho0, and the edge still runs out
+    faster than c0 (the bound slows it: 590 against 930 m/s, exact 2 c0 / (gamma - 1) =
+    1870 m/s; the capped particles lose their neighbours)."""
+    free, h0, _, drift_free = _expanding_slab(None)
+    assert free.h[:free.n_owned].max() > 40.0 * h0
+    ps, h0, h_max, drift = _expanding_slab(2.0)
+    n = ps.n_owned
+    assert ps.h[:n].max() <= h_max * (1.0 + 1e-15)
+    assert np.isclose(ps.h[:n].max(), h_max)
+    assert (ps.rho[:n] > 0.0).all()
+    assert abs(drift) < 1e-10 and abs(drift_free) < 1e-10
+    centre = np.abs(ps.x[:n, 0] - 0.5) < 0.05
+    assert ps.rho[:n][centre].mean() == pytest.approx(1.0, rel=0.02)
+    assert np.abs(ps.v[:n][centre, 0]).max() < 0.02 * 374.0  # SPH spreads the head
+    assert ps.v[:n, 0].max() > 374.0
+
+
+def test_h_max_needs_evolving_h_and_at_least_the_initial_h():
+    from dolfinx_sph.materials import MaterialTable, elastic
+    from dolfinx_sph.sph import SPHSolver, box
+
+    material = elastic(2700.0, 70e9, 0.33)
+    ps = box([0.0], [0.01], 0.001, material.rho0)
+    with pytest.raises(ValueError, match="h_max"):
+        SPHSolver(ps, MaterialTable([material]), h_max=1.0)
+    with pytest.raises(ValueError, match="at least the largest initial h"):
+        SPHSolver(ps, MaterialTable([material]), evolve_h=True, h_max=0.5 * ps.h.max())

@@ -20,11 +20,15 @@ from numba import njit
 
 from dolfinx_sph.coupling.kernels import projection_coordinates
 from dolfinx_sph.coupling.surface import CouplingSurface
+from dolfinx_sph.sph import SUPPORT, cross_pairs
 
 logger = logging.getLogger(__name__)
 
 #: Gap below which a slave counts as penetrated, in facet lengths (round-off margin).
 GAP_TOL = 1e-12
+#: A corrected slave is put this far outside its facet, in facet lengths: clear of the
+#: round-off tolerance of the inside-a-cell tests (1e-12), so that it counts as outside.
+PUSH_MARGIN = 1e-9
 #: Slack of the "projection falls on the facet" test, in facet coordinates: a slave on the
 #: edge between two facets, or behind a slightly convex edge (where the normal projections
 #: on both sides miss their facets), must be caught by one of them.
@@ -118,10 +122,24 @@ def push_back(xs, vs, ms, slaves, own, xm, vm, mm, simplices, simplex_facet, out
     master arrays is skipped (-1: none). Simplex j (nodes ``simplices[j]``: segments in
     2-D, triangles in 3-D) belongs to facet ``simplex_facet[j]``. The slave is behind it
     when its projection falls on the simplex and its gap g along the outward normal lies
-    in (-depth[f], -GAP_TOL depth[f]); the largest such gap is taken. With ``apply``, the
-    normal impulse J = -g / (dt (1/m_s + sum_a N_a^2 / M_a)) closes the gap: the slave gets
-    dv = J n / m_s, node a of the simplex gets -N_a J n / M_a, and both move by dt dv. The
-    slave and master arrays may be the same (FE-FE contact on one mesh).
+    in (-depth[f], -GAP_TOL depth[f]); the largest such gap is taken. The slave and master
+    arrays may be the same (FE-FE contact on one mesh).
+
+    With ``apply``, with w = 1/m_s + sum_a N_a^2 / M_a (N_a the facet shape functions at
+    the projection, M_a the nodal masses):
+
+    - the gap closes: the slave moves by -g' n / (w m_s), node a of the simplex by
+      g' N_a n / (w M_a) (the centre of mass stays), g' = g - PUSH_MARGIN depth[f];
+    - a normal impulse J = min(-g / dt, max(0, -u_n)) / w (u_n the slave's normal velocity
+      relative to the facet point): the slave gets J n / m_s, node a -N_a J n / M_a.
+
+    J = -g / (dt w) is the impulse whose drift would have landed the slave on the facet:
+    for a slave that reached the facet in this drift (the usual case) it is the one taken,
+    and x = x_old + dt v holds. It is bounded by the impulse that stops the approach, so
+    a slave already moving out (a facet that moved onto it, the second facet of a corner)
+    gets none and a correction never adds kinetic energy: unbounded, it did, and the
+    cycling sweeps at the corner of a detonation wall inverted its cells
+    (docs/detonation.md).
 
     Returns:
         (number of penetrated slaves, sum of J over them).
@@ -149,17 +167,24 @@ def push_back(xs, vs, ms, slaves, own, xm, vm, mm, simplices, simplex_facet, out
         inv_mass = 1.0 / ms[i]
         for q in range(nsv):
             inv_mass += best_w[q] * best_w[q] / mm[nodes[q]]
-        impulse = -best_gap / (dt * inv_mass)
+        approach = 0.0
+        for d in range(dim):
+            u = vs[i, d]
+            for q in range(nsv):
+                u -= best_w[q] * vm[nodes[q], d]
+            approach += u * normal[d]
+        # the impulse that lands the slave on the facet at this drift, but no more than
+        # stops the approach
+        impulse = min(-best_gap / dt, max(0.0, -approach)) / inv_mass
+        shift = (PUSH_MARGIN * depth[simplex_facet[best]] - best_gap) / inv_mass
         total += impulse
         for d in range(dim):
-            dv = impulse * normal[d] / ms[i]
-            vs[i, d] += dv
-            xs[i, d] += dt * dv
+            vs[i, d] += impulse * normal[d] / ms[i]
+            xs[i, d] += shift * normal[d] / ms[i]
             for q in range(nsv):
                 a = nodes[q]
-                dv = impulse * normal[d] * best_w[q] / mm[a]
-                vm[a, d] -= dv
-                xm[a, d] -= dt * dv
+                vm[a, d] -= impulse * normal[d] * best_w[q] / mm[a]
+                xm[a, d] -= shift * normal[d] * best_w[q] / mm[a]
     return count, total
 
 
@@ -272,9 +297,9 @@ class _SlaveContact:
             solid.comm.allgather(self.nodes.index(slave_nodes))))
         self.diagnostics = {}
 
-    def _slaves(self, xm, vm, depth):
-        """Slave points for one sweep, given the set's nodal x and v and the largest depth
-        a slave may be found at behind a facet.
+    def _slaves(self, xm, vm, centre, reach):
+        """Slave points for one sweep, given the set's nodal x and v, the master facets'
+        centres and the distance from them within which a slave may be behind one.
 
         Returns:
             (x, v, m, slave indices, own master node per slave or -1, write_back), where
@@ -285,10 +310,11 @@ class _SlaveContact:
     def _sweep(self, dt, apply):
         """One sweep (collective): (count, impulse), the same on every rank."""
         solid = self.solid
-        _, size, _, normal = self.surface.geometry(solid.x)
+        centre, size, radius, normal = self.surface.geometry(solid.x)
         xm, vm = self.nodes.gather(solid.x), self.nodes.gather(solid.v)
-        xs, vs, ms, slaves, own, write_back = self._slaves(xm, vm,
-                                                           float(size.max(initial=0.0)))
+        # behind a facet by less than its size, over it within the edge slack
+        reach = radius + (1.0 + EDGE_TOL) * size
+        xs, vs, ms, slaves, own, write_back = self._slaves(xm, vm, centre, reach)
         count, impulse = push_back(xs, vs, ms, slaves, own, xm, vm, self._mass,
                                    self._simplices, self._simplex_facet, normal, size, dt,
                                    apply)
@@ -303,7 +329,8 @@ class _SlaveContact:
         return self._sweep(1.0, False)[0]
 
     def correct(self, dt):
-        """Push the penetrated slaves back onto the master facets (after the drift).
+        """Push the penetrated slaves back onto the master facets (after the drift of a
+        step dt).
 
         Diagnostics: ``penetrations`` (count before the correction), ``sweeps``,
         ``remaining`` (count after it, 0 unless MAX_SWEEPS ran out) and ``impulse`` (sum
@@ -354,13 +381,21 @@ class MasterSlaveCoupling(_SlaveContact):
         self.particles = particles
         self._solver = getattr(particles, "solver", particles)
 
-    def _slaves(self, xm, vm, depth):
+    def _slaves(self, xm, vm, centre, reach):
         ps = self._solver.ps
         n = ps.n_owned
         comm = self.solid.comm
-        # the particles that may be behind a facet: within the deepest reach of the box
-        lo, hi = xm.min(axis=0) - depth, xm.max(axis=0) + depth
-        near = np.flatnonzero(np.all((ps.x[:n] >= lo) & (ps.x[:n] <= hi), axis=1))
+        # the particles that may be behind a facet: within reach of its centre (a charge
+        # inside a shell lies wholly inside the surface's box: only a layer is gathered)
+        grow = float(reach.max(initial=0.0))
+        lo, hi = xm.min(axis=0) - grow, xm.max(axis=0) + grow
+        boxed = np.flatnonzero(np.all((ps.x[:n] >= lo) & (ps.x[:n] <= hi), axis=1))
+        near = boxed
+        if len(boxed) and len(centre):
+            # cross_pairs' criterion r < SUPPORT (h_q + h_s) / 2 with h_s = 0 is r < reach
+            off, ind = cross_pairs(centre, 2.0 * reach / SUPPORT, ps.x[boxed],
+                                   np.zeros(len(boxed)))
+            near = boxed[np.unique(ind)]
         dim = ps.dim
         packed = np.hstack([ps.gid[near, None].astype(np.float64), ps.x[near], ps.v[near],
                             ps.m[near, None]])
@@ -410,7 +445,7 @@ class FacetContact(_SlaveContact):
         super().__init__(solid, facet_tags, master_tags,
                          slave_nodes=solid.facet_nodes(facet_tags, slave_tags))
 
-    def _slaves(self, xm, vm, depth):
+    def _slaves(self, xm, vm, centre, reach):
         # the slaves are nodes of the set: one array, the node itself is never its master
         index = self._slave_index
         return xm, vm, self._mass, index, index, lambda x, v: None

@@ -195,6 +195,11 @@ class SPHSolver:
         conductivity: artificial conductivity coefficient alpha_u (0: off; 1 for gas
             shocks, Price 2008). Not applied to pairs with sources.
         evolve_h: evolve h with density, h = h_0 (rho_0/rho)^(1/d).
+        h_max: with evolve_h, the largest h, m (None: no bound). Gas expanding into
+            vacuum (detonation products venting) would otherwise grow h without limit;
+            a particle whose support spans a denser region takes that region's density
+            rate (sum_j m_j v_ij . grad W) and can reach a negative density. The usual
+            bound of explicit codes (LS-DYNA's CONTROL_SPH HMAX, a factor on the initial h).
         density: 'continuity' (integrate drho/dt; solids, free surfaces) or 'summation'
             (rho_i = sum_j m_j W_ij at the new positions; gas dynamics with large density
             ratios, where a continuity density can run away with evolving h).
@@ -221,8 +226,13 @@ class SPHSolver:
     def __init__(self, particles, table, *, kernel="cubic_spline", alpha=DEFAULT_ALPHA,
                  beta=DEFAULT_BETA, artificial_stress=None, xsph=0.0, evolve_h=False,
                  cfl=DEFAULT_CFL, skin_factor=0.3, reorder=True, allow_overlap=False,
-                 density="continuity", conductivity=0.0, symmetry=(), burn=None):
+                 density="continuity", conductivity=0.0, symmetry=(), burn=None, h_max=None):
         particles.validate()
+        if h_max is not None and not (evolve_h and h_max >= particles.h[:particles.n_owned]
+                                      .max(initial=0.0)):
+            raise ValueError(f"SPHSolver: h_max = {h_max} needs evolve_h=True and must be at "
+                             "least the largest initial h; pass e.g. h_max = 4 x the initial h")
+        self.h_max = None if h_max is None else float(h_max)
         self.symmetry = check_planes(symmetry, particles.dim)
         if density not in ("continuity", "summation"):
             raise ValueError(f"SPHSolver: density must be 'continuity' or 'summation', got "
@@ -794,6 +804,8 @@ class SPHSolver:
             rho_new = rho + dt * self._drho
         if self.evolve_h:
             ps.h[:no] *= (rho / rho_new) ** (1.0 / dim)
+            if self.h_max is not None:
+                np.minimum(ps.h[:no], self.h_max, out=ps.h[:no])
         rho[:] = rho_new
         if (rho <= 0.0).any():
             bad = int((rho <= 0.0).sum())
