@@ -14,7 +14,7 @@ constant is a commonly quoted value [U], Kennedy; Cooper, Explosives Engineering
 
 Run (writes gurney.csv and gurney.png into --output)::
 
-    /usr/bin/python3 benchmarks/gurney.py --resolutions 1.0 0.7 0.5 0.35 --output out/gurney
+    /usr/bin/python3 benchmarks/gurney.py --resolutions 1.0 0.7 0.5 0.35 0.25 --output out/gurney
 """
 
 import argparse
@@ -88,7 +88,12 @@ def cylinder(dx, *, radius=RADIUS, wall=WALL, cell_ratio=2.0, product_density=Tr
     # concentric circles: exact charge mass, particles half a spacing inside the wall
     ps = ring([0.0, 0.0], 0.0, radius, dx, hmx.rho0, e0=hmx.e_initial)
     burn = ProgrammedBurn(ps, table, initiations=[InitiationPoint([0.0, 0.0])])
-    sph = SPHSolver(ps, table, burn=burn, evolve_h=True)
+    # the products' treatment of demos/detonation_cylinder.py: the volume-weighted
+    # density rate (the products on the axis thin 300-fold next to denser neighbours and
+    # with the mass-weighted rate reached density <= 0 before R = 3 R0 at dx <= 0.5 mm),
+    # and h bounded by 4 initial h
+    sph = SPHSolver(ps, table, burn=burn, evolve_h=True, h_max=4.0 * float(ps.h.max()),
+                    density="continuity_volume")
     coupling = MatchingDegreeCoupling(
         solid, sph, tags, 1, transfer=transfer,
         virtual_density="particles" if product_density else "cell")
@@ -130,7 +135,7 @@ def wall_state(solid):
     return float(np.sum(m * r) / np.sum(m)), float(np.sum(m * vr) / np.sum(m))
 
 
-def run(dx, *, expansion=2.0, check_every=10, **options):
+def run(dx, *, expansion=3.0, check_every=10, **options):
     """Run the cylinder until the wall's mean radius is ``expansion`` x its initial value.
 
     Args:
@@ -182,9 +187,10 @@ def run(dx, *, expansion=2.0, check_every=10, **options):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--resolutions", type=float, nargs="+", default=[1.0, 0.7, 0.5, 0.35],
+    parser.add_argument("--resolutions", type=float, nargs="+",
+                        default=[1.0, 0.7, 0.5, 0.35, 0.25],
                         help="particle spacings, mm")
-    parser.add_argument("--expansion", type=float, default=2.0,
+    parser.add_argument("--expansion", type=float, default=3.0,
                         help="final mean wall radius over its initial value")
     parser.add_argument("--strength", action="store_true",
                         help="give the wall the 304 proxy's Johnson-Cook strength")

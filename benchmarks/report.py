@@ -86,7 +86,7 @@ FULL = {
     "rings": [4.0e-3, 3.33e-3, 2.5e-3, 2.0e-3, 1.5e-3],
     "transmission": [0.5, 1.0, 2.0, 4.0],
     "slab": [100, 200, 400, 800, 1600],
-    "gurney": [1.0e-3, 0.7e-3, 0.5e-3, 0.35e-3],
+    "gurney": [1.0e-3, 0.7e-3, 0.5e-3, 0.35e-3, 0.25e-3],
     "hertz": [4, 8, 12, 16, 20],
     "impact_sphere": [10, 14],
     "detonation_cylinder": [20, 28, 40],
@@ -530,7 +530,7 @@ def case_gurney(spacings):
     return {"name": "gurney", "title": "Gurney cylinder: wall velocity",
             "reference": "verification.md section 5: V = sqrt(2E) (M/C + 1/2)^(-1/2), "
                          "sqrt(2E) = 2.97 km/s for HMX [U: commonly quoted, not confirmed]; "
-                         "benchmarks/gurney.py, wall followed to twice its radius",
+                         "benchmarks/gurney.py, wall followed to three times its radius",
             "resolution_label": "particles per mm", "converge": True,
             "metrics": [("velocity_error", "|V / V_Gurney - 1|", 0.0),
                         ("energy_error", "|energy drift|", 0.0),

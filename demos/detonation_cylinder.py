@@ -109,7 +109,9 @@ def build(n_across, dim, *, guard=True):
     ends = [np.zeros(dim), np.zeros(dim)]
     ends[1][dim - 1] = LENGTH
     burn = ProgrammedBurn(ps, table, initiations=[InitiationPoint(e) for e in ends])
-    sph = SPHSolver(ps, table, burn=burn, evolve_h=True,
+    # the volume-weighted density rate: products expanded next to the dense charge
+    # (and at the axis) otherwise take its rate and reach density <= 0 (docs/detonation.md)
+    sph = SPHSolver(ps, table, burn=burn, evolve_h=True, density="continuity_volume",
                     h_max=H_MAX_FACTOR * float(ps.h.max()))
     coupling = MatchingDegreeCoupling(solid, sph, tags, (INNER, OTHER), transfer="volume",
                                       virtual_density="particles")

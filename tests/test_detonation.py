@@ -192,17 +192,18 @@ serial = pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="the FE-SPH coupling
 @serial
 def test_gurney_cylinder(record_property):
     """HMX disc in a steel tube (2-D section, axis initiation, matching-degree coupling):
-    the mean radial wall velocity at twice the initial radius is within 10 % of Gurney's
-    sqrt(2E) (M/C + 1/2)^(-1/2) with sqrt(2E) = 2.97 km/s (a commonly quoted value), no
-    particle is left beyond the wall, and the energy account closes within 6 %."""
+    the mean radial wall velocity at three times the initial radius (the products expanded
+    about ten-fold) is within 5 % of Gurney's terminal sqrt(2E) (M/C + 1/2)^(-1/2) with
+    sqrt(2E) = 2.97 km/s (a commonly quoted value; measured 0.991), no particle is left
+    beyond the wall, and the energy account closes within 1 %."""
     gurney = load_script("benchmarks", "gurney")
-    r = gurney.run(0.5e-3, expansion=2.0, check_every=1)
+    r = gurney.run(0.5e-3, expansion=3.0, check_every=1)
     record_property("V_over_gurney", r["ratio"])
     record_property("energy_error", r["energy_error"])
     record_property("wall_s", r["wall"])
-    assert abs(r["ratio"] - 1.0) < 0.10
+    assert abs(r["ratio"] - 1.0) < 0.05
     assert r["crossings"] == 0 and r["inside"] == 0
-    assert abs(r["energy_error"]) < 0.06
+    assert abs(r["energy_error"]) < 0.01
     # the wall is still (slowly) accelerating at the end: Gurney is the terminal velocity
     h = r["history"]
     assert h[-1, 2] >= h[:, 2].max() - 1e-9

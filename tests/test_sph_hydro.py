@@ -128,3 +128,46 @@ def test_h_max_needs_evolving_h_and_at_least_the_initial_h():
         SPHSolver(ps, MaterialTable([material]), h_max=1.0)
     with pytest.raises(ValueError, match="at least the largest initial h"):
         SPHSolver(ps, MaterialTable([material]), evolve_h=True, h_max=0.5 * ps.h.max())
+
+
+def _dilation_rates(density):
+    """Relative density rates (1/rho) drho/dt of a 2-D lattice in a uniform dilation
+    v = eps (x - x_c) (exact: -2 eps everywhere), pressure-free, with a density jump of
+    100 at x = 0.5 (same spacing, masses 100 times larger on the left)."""
+    from dolfinx_sph.materials import Material, MaterialTable
+    from dolfinx_sph.materials.eos import IdealGasEOS
+    from dolfinx_sph.sph import SPHSolver, box
+
+    gas = Material("gas", 1.0, IdealGasEOS(gamma=1.4))
+    dx, eps, dt = 0.02, 100.0, 1e-7
+    ps = box([0.0, 0.0], [1.0, 1.0], dx, gas.rho0, e0=0.0)
+    heavy = ps.x[:, 0] < 0.5
+    ps.rho[heavy] *= 100.0
+    ps.m[heavy] *= 100.0
+    ps.v[:] = eps * (ps.x - 0.5)
+    solver = SPHSolver(ps, MaterialTable([gas]), density=density, alpha=0.0, beta=0.0)
+    x0, rho0 = ps.x.copy(), ps.rho.copy()
+    gid0 = ps.gid.copy()
+    solver.step(dt)
+    # the solver may reorder: compare by global id
+    order = np.argsort(ps.gid)
+    rate = (ps.rho[order] / rho0[np.argsort(gid0)] - 1.0) / dt
+    x = x0[np.argsort(gid0)]
+    reach = 2.0 * float(ps.h.max()) + 1e-12
+    interior = np.all((x > reach) & (x < 1.0 - reach), axis=1)
+    near_jump = interior & (np.abs(x[:, 0] - 0.5) < reach) & (x[:, 0] > 0.5)
+    return rate / (-2.0 * eps), interior, near_jump
+
+
+def test_volume_continuity_bounds_the_rate_of_a_light_particle_by_its_own_density():
+    """A uniform dilation across a density jump of 100: the volume-weighted form
+    rho_i sum_j V_j v_ij . grad W gives every interior particle the exact relative rate
+    -2 eps within 2 % (the kernel's lattice consistency), on both sides of the jump; the
+    mass-weighted form sum_j m_j v_ij . grad W gives the light particles next to the jump
+    their heavy neighbours' rate, many times the exact one (this is what drove expanded
+    detonation products next to the charge below zero density)."""
+    volume, interior, near_jump = _dilation_rates("continuity_volume")
+    assert near_jump.any()
+    assert np.abs(volume[interior] - 1.0).max() < 0.02
+    mass, _, _ = _dilation_rates("continuity")
+    assert mass[near_jump].max() > 10.0  # measured 37.8 (volume form: 1.0105 everywhere)

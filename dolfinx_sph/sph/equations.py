@@ -357,8 +357,8 @@ def specialised(kind, dim):
                       xq, vq, hq, voq, rhoq, cq, Pq, Rq, pq,
                       xn, vn, mn, rhon, hn, von, cn,
                       do_work, full_L, alpha, beta, use_R, n_exp, inv_wdp,
-                      work, work_dev, L, drho, accumulate, pair_j, pair_F, pair_Pi,
-                      pair_count):
+                      work, work_dev, L, drho, accumulate, volume_rate, pair_j, pair_F,
+                      pair_Pi, pair_count):
         """Pair work of the last force pass and the kinematic rates, at its positions.
 
         The positions ``x`` are those of the force pass; ``vo`` are its velocities
@@ -374,7 +374,8 @@ def specialised(kind, dim):
         deviatoric part ``-sum_j m_j vbar_ij . (S_i/rho_i^2) grad_i W_ij``. The viscosity
         Pi_ij is that of the force pass (velocities ``vo``).
 
-        *Kinematics* with v_{n+1/2}: ``drho_i = sum_j m_j (v_i - v_j) . grad_i W_ij`` and, if
+        *Kinematics* with v_{n+1/2}: ``drho_i = sum_j m_j (v_i - v_j) . grad_i W_ij`` (with
+        volume_rate: ``rho_i sum_j (m_j / rho_j) (v_i - v_j) . grad_i W_ij``) and, if
         full_L, ``L_i = sum_j (m_j / rho_j) (v_j - v_i) (x) grad_i W_ij``.
 
         Args:
@@ -389,6 +390,8 @@ def specialised(kind, dim):
             L: (nq, 3, 3) out: velocity gradient (entries beyond dim untouched).
             drho: (nq,) out: density rate, kg/(m^3 s).
             accumulate: add to the outputs instead of overwriting them.
+            volume_rate: the density rate weighted by the neighbours' volumes and scaled by
+                rho_i (a rate the particle's own density bounds, for large density ratios).
             pair_j, pair_F, pair_Pi, pair_count: the pairs inside the support, their F_ij
                 and Pi_ij as recorded by :func:`force_pass` over the same list, positions
                 and velocities ``vo`` (then ``indices`` is not read), or pair_count empty
@@ -425,7 +428,7 @@ def specialised(kind, dim):
                 u0 = vn[j, 0] - vq[i, 0]
                 u1 = vn[j, 1] - vq[i, 1] if dim >= 2 else 0.0
                 u2 = vn[j, 2] - vq[i, 2] if dim == 3 else 0.0
-                dr -= mF * (u0 * d0 + u1 * d1 + u2 * d2)
+                dr -= (mF / rhon[j] if volume_rate else mF) * (u0 * d0 + u1 * d1 + u2 * d2)
                 if full_L:
                     vF = mF / rhon[j]
                     g00 += vF * u0 * d0
@@ -479,7 +482,7 @@ def specialised(kind, dim):
                     for a in range(3):
                         for b in range(3):
                             L[i, a, b] = 0.0
-            drho[i] += dr
+            drho[i] += rhoq[i] * dr if volume_rate else dr
             if full_L:
                 L[i, 0, 0] += g00
                 if dim >= 2:

@@ -38,6 +38,8 @@ logger = logging.getLogger(__name__)
 
 #: Courant number of the default time step (Monaghan 1992 uses 0.3 with viscosity).
 DEFAULT_CFL = 0.3
+#: The density forms of SPHSolver(density=...).
+DENSITY_FORMS = ("continuity", "continuity_volume", "summation")
 #: Factor of the acceleration criterion dt <= ACCEL_FACTOR sqrt(h/|a|) (Monaghan 1992).
 ACCEL_FACTOR = 0.25
 #: Default artificial viscosity coefficients (Monaghan 1992 for shocks: 1 and 2).
@@ -200,9 +202,13 @@ class SPHSolver:
             a particle whose support spans a denser region takes that region's density
             rate (sum_j m_j v_ij . grad W) and can reach a negative density. The usual
             bound of explicit codes (LS-DYNA's CONTROL_SPH HMAX, a factor on the initial h).
-        density: 'continuity' (integrate drho/dt; solids, free surfaces) or 'summation'
-            (rho_i = sum_j m_j W_ij at the new positions; gas dynamics with large density
-            ratios, where a continuity density can run away with evolving h).
+        density: 'continuity' (integrate drho/dt = sum_j m_j v_ij . grad W; solids, free
+            surfaces), 'continuity_volume' (drho/dt = rho_i sum_j (m_j/rho_j) v_ij . grad W,
+            Colagrossi & Landrini, J. Comput. Phys. 191 (2003) 448: a particle far lighter
+            than its neighbours, expanded products next to the charge, takes a rate its
+            own density bounds instead of theirs) or 'summation' (rho_i = sum_j m_j W_ij
+            at the new positions; gas dynamics with large density ratios, where a
+            continuity density can run away with evolving h).
         cfl: Courant number of :meth:`stable_dt`.
         skin_factor: Verlet skin as a fraction of the largest h.
         reorder: sort particles by cell at each neighbour-list build (memory locality;
@@ -234,10 +240,11 @@ class SPHSolver:
                              "least the largest initial h; pass e.g. h_max = 4 x the initial h")
         self.h_max = None if h_max is None else float(h_max)
         self.symmetry = check_planes(symmetry, particles.dim)
-        if density not in ("continuity", "summation"):
-            raise ValueError(f"SPHSolver: density must be 'continuity' or 'summation', got "
+        if density not in DENSITY_FORMS:
+            raise ValueError(f"SPHSolver: density must be one of {DENSITY_FORMS}, got "
                              f"{density!r}")
         self.summation = density == "summation"
+        self._volume_rate = density == "continuity_volume"
         self.ps = particles
         self.table = table
         self.kernel = kernel_code(kernel)
@@ -665,7 +672,8 @@ class SPHSolver:
                       ps.p,
                       self._x_old, ps.v, ps.m, ps.rho, ps.h, self._v_old, ps.c,
                       True, self.has_strength, self.alpha, self.beta, use_R, nexp, inv_wdp,
-                      self._work, self._work_dev, self._L, self._drho, False, record=record)
+                      self._work, self._work_dev, self._L, self._drho, False, self._volume_rate,
+                      record=record)
         self._pairs_list = None
 
     def _source_material_pass(self, s, inv_wdp):
@@ -715,7 +723,7 @@ class SPHSolver:
                           ps.p if part.pressure is None else np.zeros_like(ps.p),
                           xs, s.v, s.m, s.rho, s.h, vs_old, s.c,
                           True, self.has_strength, part.alpha, part.beta, part.use_R, nexp,
-                          inv_wdp, *out, True)
+                          inv_wdp, *out, True, self._volume_rate)
             if part.scale is not None:
                 for total, rate in zip(totals, out):
                     total += part.scale.reshape((-1,) + (1,) * (rate.ndim - 1)) * rate
@@ -735,7 +743,7 @@ class SPHSolver:
                               self._v_old, ps.c,
                               True, False, part.alpha, part.beta, part.use_R, nexp, inv_wdp,
                               s.energy, np.zeros(ns), np.zeros((ns, 3, 3)), np.zeros(ns),
-                              True)
+                              True, False)
             s.energy *= self._dt_kick  # over the same interval as the particles' e
 
     def _image_material_pass(self, inv_wdp):
@@ -750,7 +758,7 @@ class SPHSolver:
                       ps.p,
                       img.x, img.velocities(ps.v), img.m, img.rho, img.h, img.v, img.c,
                       True, self.has_strength, self.alpha, self.beta, use_R, nexp, inv_wdp,
-                      self._work, self._work_dev, self._L, self._drho, True)
+                      self._work, self._work_dev, self._L, self._drho, True, self._volume_rate)
 
     def update_material(self, dt, *, sources=None):
         """Pair work, density, energy, h and the constitutive update of the owned particles.
