@@ -419,18 +419,28 @@ class Simulation:
         return os.path.join(folder, f"checkpoint_{self.comm.size}ranks_{self.comm.rank}.npz")
 
     def save_checkpoint(self, folder):
-        """Write the full state of the scene, one file per rank (FE-only scenes)."""
-        if self.particles is not None or self.solid is None:
-            raise ValueError("checkpoints hold the FE solid only: run scenes with particles "
-                             "without checkpoint=...")
+        """Write the full state of the scene, one file per rank: the solid, the particles
+        (owned), the couplings' energy accounts and the loop's own step history."""
         if self.comm.rank == 0:
             os.makedirs(folder, exist_ok=True)
         self.comm.barrier()
-        np.savez(self._checkpoint_file(folder), **self.solid.checkpoint_state(),
-                 sim_dt0=np.array(np.nan if self.dt0 is None else self.dt0))
+        data = {}
+        if self.solid is not None:
+            data.update(self.solid.checkpoint_state())
+        if self.particles is not None:
+            data.update({f"sph_{k}": v for k, v in self.particles.checkpoint_state().items()})
+        for i, coupling in enumerate(self.couplings):
+            if hasattr(coupling, "checkpoint_state"):
+                data.update({f"coupling{i}_{k}": v
+                             for k, v in coupling.checkpoint_state().items()})
+        undefined = [np.nan if v is None else v for v in (self.dt0, self._dt_prev)]
+        data["sim_scalars"] = np.array([*undefined, self.coupling_work,
+                                        self._step_coupling_work, self._t, self._steps])
+        np.savez(self._checkpoint_file(folder), **data)
 
     def load_checkpoint(self, folder):
-        """Restore a checkpoint written by :meth:`save_checkpoint` on the same ranks."""
+        """Restore a checkpoint written by :meth:`save_checkpoint` into a scene built the
+        same way (same parts, couplings and number of ranks; collective)."""
         path = self._checkpoint_file(folder)
         found = self.comm.allreduce(int(os.path.exists(path)), op=MPI.MIN)
         if not found:
@@ -438,6 +448,24 @@ class Simulation:
                                     "restart with the number of ranks that wrote it")
         with np.load(path) as data:
             state = {k: data[k] for k in data.files}
-        dt0 = float(state.pop("sim_dt0"))
-        self.dt0 = None if np.isnan(dt0) else dt0
-        self.solid.restore_state(state)
+        has = {"solid": "x" in state, "particles": "sph_scalars" in state}
+        for part, held in has.items():
+            if held != (getattr(self, part) is not None):
+                raise ValueError(f"the checkpoint in '{folder}' {'holds' if held else 'lacks'} "
+                                 f"{part} and this scene {'lacks' if held else 'holds'} them: "
+                                 "load it into a scene built like the one that wrote it")
+        dt0, dt_prev, work, step_work, t, steps = state.pop("sim_scalars")
+        self.dt0 = None if np.isnan(dt0) else float(dt0)
+        self._dt_prev = None if np.isnan(dt_prev) else float(dt_prev)
+        self.coupling_work, self._step_coupling_work = float(work), float(step_work)
+        self._t, self._steps = float(t), int(steps)
+        if self.solid is not None:
+            self.solid.restore_state(state)
+        if self.particles is not None:
+            self.particles.restore_state({k[len("sph_"):]: v for k, v in state.items()
+                                          if k.startswith("sph_")})
+        for i, coupling in enumerate(self.couplings):
+            if hasattr(coupling, "restore_state"):
+                prefix = f"coupling{i}_"
+                coupling.restore_state({k[len(prefix):]: v for k, v in state.items()
+                                        if k.startswith(prefix)})

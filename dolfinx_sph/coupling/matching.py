@@ -584,6 +584,16 @@ class MatchingDegreeCoupling:
                                np.ascontiguousarray(self._active, dtype=np.int64), weight, node)
         return weight, node
 
+    # -- checkpoint -----------------------------------------------------------------------
+    def checkpoint_state(self):
+        """The energy account: the pair work given to this rank's cells (the virtual
+        particles are made anew every step)."""
+        return {"scalars": np.array([self.absorbed_energy, self.step_absorbed])}
+
+    def restore_state(self, data):
+        """Restore what :meth:`checkpoint_state` returned."""
+        self.absorbed_energy, self.step_absorbed = (float(v) for v in data["scalars"])
+
     # -- checks ---------------------------------------------------------------------------
     def penetrations(self):
         """Number of real particles (all ranks) strictly inside an FE cell near them."""

@@ -70,9 +70,9 @@ class DistributedSPH:
         for name in CARRIED:
             fields[name] = np.zeros((n, particles.dim))
         sort = functools.partial(_cell_order, skin_factor=skin_factor) if reorder else None
-        self.layer = DistributedParticles(comm, fields, support=SUPPORT,
-                                          skin_factor=skin_factor, threshold=threshold,
-                                          sort=sort)
+        self._layer_options = dict(support=SUPPORT, skin_factor=skin_factor,
+                                   threshold=threshold, sort=sort)
+        self.layer = DistributedParticles(comm, fields, **self._layer_options)
         ps = ParticleSet.from_fields(self.layer.fields, n_owned=self.layer.n_owned,
                                      eta=particles.eta)
         error = None
@@ -168,6 +168,26 @@ class DistributedSPH:
     def gather(self, names, *, root=0):
         """Owned particle fields of all ranks on ``root``, sorted by global id (collective)."""
         return self.layer.gather(names, root=root)
+
+    def checkpoint_state(self):
+        """This rank's owned particles and the solver's scalars (see
+        :meth:`SPHSolver.checkpoint_state`)."""
+        return self.solver.checkpoint_state()
+
+    def restore_state(self, data):
+        """Restore this rank's part of a checkpoint (collective): the owned particles of
+        every rank's file are decomposed and given ghosts anew, their accelerations with
+        them."""
+        dim = self.solver.ps.dim
+        fields = {name[len("particle_"):]: arr for name, arr in data.items()
+                  if name.startswith("particle_")}
+        n = len(fields["x"])
+        fields.update(acc=data["acc"], x_force=np.zeros((n, dim)), v_force=np.zeros((n, dim)))
+        self.layer = DistributedParticles(self.comm, fields, **self._layer_options)
+        layer_fields = dict(self.layer.fields, acc=self.layer.owned("acc"))
+        self.solver.restore_state(data, fields=layer_fields)
+        self._rebuilt = False
+        self.layer.adopt(self._storage())
 
     def _storage(self):
         """The ParticleSet's arrays plus the carried solver arrays, as the layer's storage."""

@@ -327,6 +327,52 @@ class SPHSolver:
         q0 = 1.0 / self.ps.eta
         return 1.0 / shape(self.kernel, self.ps.dim, q0)
 
+    def checkpoint_state(self):
+        """Every array and scalar of the owned particles that the next step reads, as a
+        flat dict (the neighbour list is rebuilt on restore; the burn's lighting times are
+        the scene's, made again when it is built)."""
+        ps = self.ps
+        no = ps.n_owned
+        data = {f"particle_{name}": np.array(arr[:no]) for name, arr in ps.fields().items()}
+        data["acc"] = np.array(self.acc)
+        unset = [getattr(self, name, None) for name in ("_kinetic_at_force",
+                                                        "_internal_at_force")]
+        data["scalars"] = np.array([self.time, self.n_steps, self._dt_kick,
+                                    *(np.nan if u is None else u for u in unset)])
+        return data
+
+    def restore_state(self, data, *, fields=None):
+        """Restore what :meth:`checkpoint_state` returned.
+
+        Args:
+            data: The dict of :meth:`checkpoint_state`.
+            fields: The particles' fields to take instead of the checkpoint's (owned then
+                ghosts; the distributed layer's, after it has placed the owned ones), with
+                the owned accelerations under "acc".
+        """
+        ps = self.ps
+        if fields is None:
+            fields = {name[len("particle_"):]: arr for name, arr in data.items()
+                      if name.startswith("particle_")}
+            fields["acc"] = data["acc"]
+            n_owned = len(fields["x"])
+        else:
+            n_owned = len(fields["acc"])
+        if np.asarray(fields["x"]).shape[1:] != (ps.dim,):
+            raise ValueError(f"the checkpoint holds {np.asarray(fields['x']).shape[1]}-D "
+                             f"particles and this solver {ps.dim}-D ones: load it into the "
+                             "scene that wrote it")
+        ps.set_fields(fields, n_owned=n_owned)
+        self.acc = np.ascontiguousarray(fields["acc"], dtype=np.float64)
+        self._resize(ps.n)
+        t, steps, dt_kick, kinetic, internal = data["scalars"]
+        self.time, self.n_steps, self._dt_kick = float(t), int(steps), float(dt_kick)
+        self._kinetic_at_force = None if np.isnan(kinetic) else float(kinetic)
+        self._internal_at_force = None if np.isnan(internal) else float(internal)
+        self._x_old = self._v_old = self._images_old = self._force_sources = None
+        self._particle_rates = self._source_pairs = self._pairs = self._pairs_list = None
+        self.invalidate_neighbours()
+
     def invalidate_neighbours(self):
         """Force a neighbour-list rebuild (call after ghosts or particles changed)."""
         self.neighbours.invalidate()
