@@ -149,10 +149,11 @@ def outer_nodes(solid, height):
     return on[layer <= layer.min() + 1e-9 * LENGTH]
 
 
-def inner_profile(solid, side):
-    """Current (axial positions, radius) of one wall's inner surface, per axial layer."""
+def surface_profile(solid, side, radius):
+    """Current (axial positions, radius) of one wall's surface that started at ``radius``
+    (RADIUS: the inner one, RADIUS + WALL: the outer one), per axial layer."""
     X, cur = solid.X0, solid.x
-    on = np.flatnonzero(np.isclose(radial(X), RADIUS) & _sides(X)[side])
+    on = np.flatnonzero(np.isclose(radial(X), radius) & _sides(X)[side])
     layers, index = np.unique(np.round(X[on, -1] / LENGTH, 9), return_inverse=True)
     count = np.bincount(index)
     z = np.bincount(index, weights=cur[on, -1]) / count
@@ -160,22 +161,20 @@ def inner_profile(solid, side):
     return z, r
 
 
-def inner_radius(solid, x, side):
-    """Radius of one wall's inner nodes interpolated at the points x: along the height
-    between axial layers (2-D: the wall is a line there), and in 3-D also around the tube
-    between the nodes of a layer, so that a tube that bulges unevenly around its
-    circumference is followed node by node (the layer's mean radius is not enough: a
-    point can be beyond its mean and still short of the wall). The flat facets between
-    the nodes lie inside this radius: a point on them does not count as beyond.
+def surface_radius(solid, x, side, radius):
+    """Radius of one wall's surface (see :func:`surface_profile`) interpolated at the points
+    x from its nodes: along the height between axial layers (2-D: the wall is a line
+    there), and in 3-D also around the tube between the nodes of a layer, so that a tube
+    that bulges unevenly around its circumference is followed node by node.
 
     Returns:
-        (radius at each point, axial range of the wall's inner surface).
+        (radius at each point, axial range of the surface).
     """
-    z, r = inner_profile(solid, side)
+    z, r = surface_profile(solid, side, radius)
     if x.shape[1] == 2:
         return np.interp(x[:, -1], z, r), (z.min(), z.max())
     X, cur = solid.X0, solid.x
-    on = np.flatnonzero(np.isclose(radial(X), RADIUS))
+    on = np.flatnonzero(np.isclose(radial(X), radius))
     layer = np.unique(np.round(X[on, -1] / LENGTH, 9), return_inverse=True)[1]
     angle = np.arctan2(x[:, 1], x[:, 0])
     # the radius of every layer at every point's angle (layers x points)
@@ -191,26 +190,29 @@ def inner_radius(solid, x, side):
             (z.min(), z.max()))
 
 
-#: Margin of the "beyond the inner surface" test, in particle spacings: the interpolated
-#: surface of :func:`inner_radius` is exact only at the nodes (a 3-D layer's nodes do not
-#: stay at one height), and particles put back on a facet sat up to 0.2 % of a spacing
-#: beyond it; a particle partly inside the wall is counted exactly, as inside a cell.
-BEYOND_MARGIN = 0.01
+#: Margin of the "beyond the outer surface" test, in particle spacings: the interpolated
+#: surface of :func:`surface_radius` is exact only at the nodes (a 3-D layer's nodes do not
+#: stay at one height; where a wall end flares, particles on the inner facets sat 1 % of a
+#: spacing beyond the interpolated inner surface).
+BEYOND_MARGIN = 0.05
 
 
 def crossed_walls(solid, ps, vented, dx):
-    """Particles that went through a wall: beyond its inner surface at their height
-    (:func:`inner_radius`, by more than :data:`BEYOND_MARGIN` dx) without having left the
-    charge round the ends of the walls (``vented``, by global id, updated here: a
-    particle beyond the end of a wall is marked for good)."""
+    """Particles that went through a wall: beyond its outer surface at their height
+    (:func:`surface_radius`, by more than :data:`BEYOND_MARGIN` dx) without having left
+    the charge round the ends of the walls (``vented``, by global id, updated here: a
+    particle beyond the end of a wall's inner surface is marked for good). A particle on
+    its way through is inside a cell, which the coupling counts exactly
+    (:meth:`~dolfinx_sph.coupling.MatchingDegreeCoupling.penetrations`)."""
     n = ps.n_owned
     x, gid = ps.x[:n], ps.gid[:n]
     count = 0
     for side, mine in enumerate(_sides(x)):
-        r_inner, (z_low, z_high) = inner_radius(solid, x, side)
-        beside = (x[:, -1] > z_low) & (x[:, -1] < z_high)
+        z_inner, _ = surface_profile(solid, side, RADIUS)
+        beside = (x[:, -1] > z_inner.min()) & (x[:, -1] < z_inner.max())
         vented[gid[~beside & mine]] = True
-        beyond = mine & beside & (radial(x) > r_inner + BEYOND_MARGIN * dx)
+        r_outer, _ = surface_radius(solid, x, side, RADIUS + WALL)
+        beyond = mine & beside & (radial(x) > r_outer + BEYOND_MARGIN * dx)
         count += int(np.sum(beyond & ~vented[gid]))
     return count
 
