@@ -214,6 +214,11 @@ def _facet_normal(xm, nodes, outward, normal):
 #: Split of a facet into simplices, by the facet's vertex count (DOLFINx vertex order).
 FACET_SIMPLICES = {2: np.array([[0, 1]]), 3: np.array([[0, 1, 2]]),
                    4: np.array([[0, 1, 3], [0, 3, 2]])}
+#: Both splits of a quadrilateral facet (along 0-3 and along 1-2): the push-back of
+#: particles against hexahedra puts a slave outside both, as a warped facet (a bulging
+#: tube) is split by its cell's tetrahedra along either diagonal, depending on the vertex
+#: order (DOLFINx 0.9 left 87 particles inside the cells that 0.5.2 did not).
+FACET_ENVELOPE = {4: np.array([[0, 1, 3], [0, 3, 2], [0, 1, 2], [1, 3, 2]])}
 
 
 class ContactNodes:
@@ -281,6 +286,9 @@ class _SlaveContact:
     and write it back into their own copies.
     """
 
+    #: Split quadrilateral facets along both diagonals (:data:`FACET_ENVELOPE`).
+    envelope = False
+
     def __init__(self, solid, facet_tags, master_tags, slave_nodes=()):
         self.solid = solid
         self.surface = CouplingSurface(solid, facet_tags, master_tags)
@@ -289,6 +297,8 @@ class _SlaveContact:
                                                          slave_nodes]))
         facets = _gathered_facets(self.surface, self.nodes)
         split = FACET_SIMPLICES[facets.shape[1]]
+        if self.envelope:
+            split = FACET_ENVELOPE.get(facets.shape[1], split)
         self._simplices = np.ascontiguousarray(facets[:, split].reshape(-1, split.shape[1]))
         self._simplex_facet = np.repeat(np.arange(len(facets)), len(split))
         self._mass = self.nodes.gather(solid.mass)
@@ -370,6 +380,8 @@ class MasterSlaveCoupling(_SlaveContact):
         ValueError: a tag marks no facet, tagged facets are interior ones, or the solid
             is distributed and the particles are not.
     """
+
+    envelope = True
 
     def __init__(self, solid, particles, facet_tags, tags):
         if solid.comm.size > 1 and getattr(particles, "comm", None) is None:
