@@ -149,33 +149,34 @@ def outer_nodes(solid, height):
     return on[layer <= layer.min() + 1e-9 * LENGTH]
 
 
-def surface_profile(solid, side, radius):
-    """Current (axial positions, radius) of one wall's surface that started at ``radius``
-    (RADIUS: the inner one, RADIUS + WALL: the outer one), per axial layer."""
-    X, cur = solid.X0, solid.x
+def _surface_layers(solid, side, radius):
+    """One wall's surface nodes that started at ``radius`` (RADIUS: the inner surface,
+    RADIUS + WALL: the outer one), and the axial layer of each (0 at the bottom)."""
+    X = solid.X0
     on = np.flatnonzero(np.isclose(radial(X), radius) & _sides(X)[side])
-    layers, index = np.unique(np.round(X[on, -1] / LENGTH, 9), return_inverse=True)
+    return on, np.unique(np.round(X[on, -1] / LENGTH, 9), return_inverse=True)[1]
+
+
+def surface_profile(solid, side, radius):
+    """Current (axial positions, radius) of one wall's surface (see :func:`_surface_layers`),
+    per axial layer."""
+    on, index = _surface_layers(solid, side, radius)
+    cur = solid.x[on]
     count = np.bincount(index)
-    z = np.bincount(index, weights=cur[on, -1]) / count
-    r = np.bincount(index, weights=radial(cur[on])) / count
-    return z, r
+    return (np.bincount(index, weights=cur[:, -1]) / count,
+            np.bincount(index, weights=radial(cur)) / count)
 
 
 def surface_radius(solid, x, side, radius):
-    """Radius of one wall's surface (see :func:`surface_profile`) interpolated at the points
+    """Radius of one wall's surface (see :func:`_surface_layers`) interpolated at the points
     x from its nodes: along the height between axial layers (2-D: the wall is a line
     there), and in 3-D also around the tube between the nodes of a layer, so that a tube
-    that bulges unevenly around its circumference is followed node by node.
-
-    Returns:
-        (radius at each point, axial range of the surface).
-    """
+    that bulges unevenly around its circumference is followed node by node."""
     z, r = surface_profile(solid, side, radius)
     if x.shape[1] == 2:
-        return np.interp(x[:, -1], z, r), (z.min(), z.max())
-    X, cur = solid.X0, solid.x
-    on = np.flatnonzero(np.isclose(radial(X), radius))
-    layer = np.unique(np.round(X[on, -1] / LENGTH, 9), return_inverse=True)[1]
+        return np.interp(x[:, -1], z, r)
+    on, layer = _surface_layers(solid, side, radius)
+    cur = solid.x
     angle = np.arctan2(x[:, 1], x[:, 0])
     # the radius of every layer at every point's angle (layers x points)
     around = np.empty((len(z), len(x)))
@@ -186,8 +187,7 @@ def surface_radius(solid, x, side, radius):
     upper = np.clip(np.searchsorted(z, x[:, -1]), 1, len(z) - 1)
     w = np.clip((x[:, -1] - z[upper - 1]) / (z[upper] - z[upper - 1]), 0.0, 1.0)
     points = np.arange(len(x))
-    return ((1.0 - w) * around[upper - 1, points] + w * around[upper, points],
-            (z.min(), z.max()))
+    return (1.0 - w) * around[upper - 1, points] + w * around[upper, points]
 
 
 #: Margin of the "beyond the outer surface" test, in particle spacings: the interpolated
@@ -211,7 +211,7 @@ def crossed_walls(solid, ps, vented, dx):
         z_inner, _ = surface_profile(solid, side, RADIUS)
         beside = (x[:, -1] > z_inner.min()) & (x[:, -1] < z_inner.max())
         vented[gid[~beside & mine]] = True
-        r_outer, _ = surface_radius(solid, x, side, RADIUS + WALL)
+        r_outer = surface_radius(solid, x, side, RADIUS + WALL)
         beyond = mine & beside & (radial(x) > r_outer + BEYOND_MARGIN * dx)
         count += int(np.sum(beyond & ~vented[gid]))
     return count

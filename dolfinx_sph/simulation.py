@@ -82,6 +82,11 @@ def _hand_back_energy(parts, merged):
         start += len(part)
 
 
+def _prefixed(state, prefix):
+    """The entries of a checkpoint that one part wrote under ``prefix``, without it."""
+    return {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
+
+
 class Simulation:
     """Drives the explicit step of the parts of a scene.
 
@@ -462,10 +467,7 @@ class Simulation:
         if self.solid is not None:
             self.solid.restore_state(state)
         if self.particles is not None:
-            self.particles.restore_state({k[len("sph_"):]: v for k, v in state.items()
-                                          if k.startswith("sph_")})
+            self.particles.restore_state(_prefixed(state, "sph_"))
         for i, coupling in enumerate(self.couplings):
             if hasattr(coupling, "restore_state"):
-                prefix = f"coupling{i}_"
-                coupling.restore_state({k[len(prefix):]: v for k, v in state.items()
-                                        if k.startswith(prefix)})
+                coupling.restore_state(_prefixed(state, f"coupling{i}_"))

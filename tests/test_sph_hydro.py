@@ -96,7 +96,7 @@ def _expanding_slab(h_max_factor):
     return solver.ps, h0, h_max, energy / energy0 - 1.0
 
 
-def test_h_max_bounds_the_smoothing_length_of_a_gas_expanding_into_vacuum():
+def test_h_max_bounds_the_smoothing_length_of_a_gas_expanding_into_vacuum(record_property):
     """Without the bound the edge particles' h grows past 40 h0 in the run (their support
     spans the slab); with h_max = 2 h0 no h exceeds it and the edge particles sit at it,
     every density stays positive, the energy K + U is conserved to round-off as without
@@ -108,6 +108,9 @@ def test_h_max_bounds_the_smoothing_length_of_a_gas_expanding_into_vacuum():
     assert free.h[:free.n_owned].max() > 40.0 * h0
     ps, h0, h_max, drift = _expanding_slab(2.0)
     n = ps.n_owned
+    record_property("h_max_over_h0_without_bound", float(free.h[:free.n_owned].max() / h0))
+    record_property("edge_velocity_without_bound", float(free.v[:free.n_owned, 0].max()))
+    record_property("edge_velocity_with_bound", float(ps.v[:n, 0].max()))
     assert ps.h[:n].max() <= h_max * (1.0 + 1e-15)
     assert np.isclose(ps.h[:n].max(), h_max)
     assert (ps.rho[:n] > 0.0).all()
@@ -159,7 +162,8 @@ def _dilation_rates(density):
     return rate / (-2.0 * eps), interior, near_jump
 
 
-def test_volume_continuity_bounds_the_rate_of_a_light_particle_by_its_own_density():
+def test_volume_continuity_bounds_the_rate_of_a_light_particle_by_its_own_density(
+        record_property):
     """A uniform dilation across a density jump of 100: the volume-weighted form
     rho_i sum_j V_j v_ij . grad W gives every interior particle the exact relative rate
     -2 eps within 2 % (the kernel's lattice consistency), on both sides of the jump; the
@@ -170,4 +174,6 @@ def test_volume_continuity_bounds_the_rate_of_a_light_particle_by_its_own_densit
     assert near_jump.any()
     assert np.abs(volume[interior] - 1.0).max() < 0.02
     mass, _, _ = _dilation_rates("continuity")
+    record_property("volume_form_rate_over_exact_max", float(volume[interior].max()))
+    record_property("mass_form_light_rate_over_exact_max", float(mass[near_jump].max()))
     assert mass[near_jump].max() > 10.0  # measured 37.8 (volume form: 1.0105 everywhere)

@@ -405,8 +405,8 @@ class MasterSlaveCoupling(_SlaveContact):
         near = boxed
         if len(boxed) and len(centre):
             # cross_pairs' criterion r < SUPPORT (h_q + h_s) / 2 with h_s = 0 is r < reach
-            off, ind = cross_pairs(centre, 2.0 * reach / SUPPORT, ps.x[boxed],
-                                   np.zeros(len(boxed)))
+            _, ind = cross_pairs(centre, 2.0 * reach / SUPPORT, ps.x[boxed],
+                                 np.zeros(len(boxed)))
             near = boxed[np.unique(ind)]
         dim = ps.dim
         packed = np.hstack([ps.gid[near, None].astype(np.float64), ps.x[near], ps.v[near],

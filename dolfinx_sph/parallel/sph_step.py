@@ -26,6 +26,7 @@ from mpi4py import MPI
 from dolfinx_sph.parallel._collective import ranks_where
 from dolfinx_sph.parallel.distributed import DistributedParticles
 from dolfinx_sph.sph import SUPPORT, ParticleSet, SPHSolver, cell_sort_order
+from dolfinx_sph.sph.solver import checkpoint_particles
 
 logger = logging.getLogger(__name__)
 
@@ -179,10 +180,9 @@ class DistributedSPH:
         every rank's file are decomposed and given ghosts anew, their accelerations with
         them."""
         dim = self.solver.ps.dim
-        fields = {name[len("particle_"):]: arr for name, arr in data.items()
-                  if name.startswith("particle_")}
+        fields = checkpoint_particles(data)
         n = len(fields["x"])
-        fields.update(acc=data["acc"], x_force=np.zeros((n, dim)), v_force=np.zeros((n, dim)))
+        fields.update(x_force=np.zeros((n, dim)), v_force=np.zeros((n, dim)))
         self.layer = DistributedParticles(self.comm, fields, **self._layer_options)
         layer_fields = dict(self.layer.fields, acc=self.layer.owned("acc"))
         self.solver.restore_state(data, fields=layer_fields)

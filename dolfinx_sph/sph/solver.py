@@ -184,6 +184,15 @@ class _SourcePairs(NamedTuple):
     scale: object
 
 
+def checkpoint_particles(data):
+    """The owned particles' fields, with their accelerations under "acc", of a
+    :meth:`SPHSolver.checkpoint_state`."""
+    fields = {name[len("particle_"):]: arr for name, arr in data.items()
+              if name.startswith("particle_")}
+    fields["acc"] = data["acc"]
+    return fields
+
+
 class SPHSolver:
     """Explicit SPH solver on a ParticleSet (serial; ghosts supplied by the MPI layer).
 
@@ -352,12 +361,8 @@ class SPHSolver:
         """
         ps = self.ps
         if fields is None:
-            fields = {name[len("particle_"):]: arr for name, arr in data.items()
-                      if name.startswith("particle_")}
-            fields["acc"] = data["acc"]
-            n_owned = len(fields["x"])
-        else:
-            n_owned = len(fields["acc"])
+            fields = checkpoint_particles(data)
+        n_owned = len(fields["acc"])
         if np.asarray(fields["x"]).shape[1:] != (ps.dim,):
             raise ValueError(f"the checkpoint holds {np.asarray(fields['x']).shape[1]}-D "
                              f"particles and this solver {ps.dim}-D ones: load it into the "
