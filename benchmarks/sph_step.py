@@ -73,11 +73,12 @@ def measure(name, make, threads, steps, repeats):
     solver.neighbours.build(ps.x, ps.h, ps.n_owned)
     build = time.perf_counter() - t1
     n = solver.ps.n_owned
-    pairs = int(solver.neighbours.offsets[-1])  # directed pairs in the list (with skin)
+    listed = int(solver.neighbours.offsets[-1])  # neighbours in the list (with skin)
+    pairs = int(solver.neighbours.half_offsets[-1])  # pairs, each once, that the passes run
     passes = timings["forces"] + timings["kinematics"]
     out = {
         "case": name, "threads": threads, "particles": n, "steps": steps,
-        "neighbours_per_particle": pairs / n,
+        "neighbours_per_particle": listed / n,
         "particle_steps_per_s": n * steps / wall,
         "particle_steps_per_cpu_s": n * steps / cpu,
         "ns_per_pair": 1e9 * passes / (2.0 * pairs * steps),

@@ -27,6 +27,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
+from .half_pairs import upper_pairs
 from .kernels import SUPPORT
 
 #: Largest number of cells along all axes together for which int64 cell keys are used.
@@ -291,6 +292,8 @@ class VerletList:
     Attributes:
         offsets, indices: the gather-form CSR list of the owned particles over owned and
             ghost particles (pairs within the kernel support plus the skin).
+        half_offsets, half_indices: the same pairs once each (``j > i``, ghosts kept), for
+            the scatter-form passes of :mod:`.half_pairs`.
         n_builds: number of builds so far.
     """
 
@@ -301,6 +304,8 @@ class VerletList:
         self.skin = 0.0
         self.offsets = None
         self.indices = None
+        self.half_offsets = None
+        self.half_indices = None
         self.n_builds = 0
         self._x_ref = None
         self._h_ref = None
@@ -322,6 +327,8 @@ class VerletList:
         """Build the list of the first n_query points over all points of x."""
         self.skin = self.skin_factor * float(h.max()) if h.shape[0] else 0.0
         self.offsets, self.indices = neighbour_pairs(x, h, n_query=n_query, skin=self.skin)
+        self.half_offsets, self.half_indices = upper_pairs(self.offsets, self.indices,
+                                                           n_query)
         self._x_ref = x.copy()
         self._h_ref = h.copy()
         self._n_query = n_query

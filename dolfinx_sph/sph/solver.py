@@ -26,6 +26,7 @@ from numba import njit, prange
 
 from ..materials import eos_update, update_points
 from ..materials.layout import KIND_STRENGTH, P_G, P_RHO0, STRENGTH_NONE
+from . import half_pairs
 from .equations import (PairRecord, artificial_stress, density_sum, force_pass,
                         gradient_sums, material_pass, stress_over_rho2, summation_density)
 from .kernels import SUPPORT, kernel_code, shape
@@ -283,6 +284,7 @@ class SPHSolver:
         self._source_pairs = None  # _SourcePairs of the last force pass
         self._pairs = None  # the force pass's pairs inside the support (PairRecord)
         self._pairs_list = None  # the neighbour list they were recorded over
+        self._scatter = None  # ScatterBuffers of the half passes
         self._dt_kick = 0.0
         self.timings = {"search": 0.0, "forces": 0.0, "kinematics": 0.0, "material": 0.0}
         self._check_overlap(allow_overlap)
@@ -440,15 +442,16 @@ class SPHSolver:
         inv_wdp = self._inv_wdp()
         nb = self.neighbours
         viscous = self.alpha > 0.0 or self.beta > 0.0
-        if self._pairs is None or not self._pairs.fits(nb.indices.shape[0], ps.n_owned,
+        if self._pairs is None or not self._pairs.fits(nb.half_indices.shape[0], ps.n_owned,
                                                        viscous):
-            self._pairs = PairRecord(nb.indices.shape[0], ps.n_owned, viscous)
-        force_pass(self.kernel, dim, ps.n_owned, nb.offsets, nb.indices,
-                   ps.x, ps.v, ps.m, ps.rho, ps.h, ps.c, self._P, self._R, ps.e, ps.p,
-                   ps.x, ps.v, ps.m, ps.rho, ps.h, ps.c, self._P, self._R, ps.e, ps.p,
-                   self.alpha, self.beta, use_R, nexp, inv_wdp, self.xsph, self.alpha_u,
-                   self.acc, self._de, self._xsph, False, False, record=self._pairs)
-        self._pairs_list = nb.indices
+            self._pairs = PairRecord(nb.half_indices.shape[0], ps.n_owned, viscous)
+        half_pairs.force_pass(
+            self.kernel, dim, ps.n_owned, nb.half_offsets, nb.half_indices,
+            ps.x, ps.v, ps.m, ps.rho, ps.h, ps.c, self._P, self._R, ps.e, ps.p,
+            self.alpha, self.beta, use_R, nexp, inv_wdp, self.xsph, self.alpha_u,
+            self.acc, self._de, self._xsph, buffers=self._scatter_buffers(),
+            record=self._pairs)
+        self._pairs_list = nb.half_indices
         if self.symmetry:
             self._images_old = self._images(ps.x, ps.v)
             self._image_forces(self._images_old, use_R, nexp, inv_wdp)
@@ -713,18 +716,23 @@ class SPHSolver:
             self._images_old = self._images(self._x_old, self._v_old)
         self._old_valid = True
 
-    def _material_pass(self, offsets, indices, inv_wdp):
+    def _scatter_buffers(self):
+        self._scatter = half_pairs.ScatterBuffers.for_pass(
+            self._scatter, self.ps.n, self.ps.dim, self.alpha_u > 0.0, self.xsph > 0.0)
+        return self._scatter
+
+    def _material_pass(self, inv_wdp):
         ps = self.ps
+        nb = self.neighbours
         use_R, _, nexp = self._art_stress_options()
         # the force pass's pairs serve when it ran over this very list (not after a re-plan)
-        record = self._pairs if self._pairs_list is indices else None
-        material_pass(self.kernel, ps.dim, ps.n_owned, offsets, indices,
-                      self._x_old, ps.v, ps.h, self._v_old, ps.rho, ps.c, self._P, self._R,
-                      ps.p,
-                      self._x_old, ps.v, ps.m, ps.rho, ps.h, self._v_old, ps.c,
-                      True, self.has_strength, self.alpha, self.beta, use_R, nexp, inv_wdp,
-                      self._work, self._work_dev, self._L, self._drho, False, self._volume_rate,
-                      record=record)
+        record = self._pairs if self._pairs_list is nb.half_indices else None
+        half_pairs.material_pass(
+            self.kernel, ps.dim, ps.n_owned, nb.half_offsets, nb.half_indices,
+            self._x_old, ps.v, self._v_old, ps.m, ps.rho, ps.h, ps.c, self._P, self._R, ps.p,
+            True, self.has_strength, self.alpha, self.beta, use_R, nexp, inv_wdp,
+            self._work, self._work_dev, self._L, self._drho, self._volume_rate,
+            buffers=self._scatter_buffers(), record=record)
         self._pairs_list = None
 
     def _source_material_pass(self, s, inv_wdp):
@@ -834,8 +842,7 @@ class SPHSolver:
             raise RuntimeError("SPHSolver.update_material: the particles were replaced "
                                "after the force pass; give their force-pass positions and "
                                "velocities with set_force_state() first")
-        nb = self.neighbours
-        self._material_pass(nb.offsets, nb.indices, inv_wdp)
+        self._material_pass(inv_wdp)
         if self.symmetry:
             self._image_material_pass(inv_wdp)
         if sources is not None and len(sources):
@@ -852,6 +859,7 @@ class SPHSolver:
         e_new = e + self._dt_kick * self._work
         if self.summation:
             rho_new = np.empty(no)
+            nb = self.neighbours
             summation_density(self.kernel, dim, no, nb.offsets, nb.indices, ps.x, ps.m, ps.h,
                               rho_new)
             if self.symmetry:

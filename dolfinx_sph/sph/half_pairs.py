@@ -1,0 +1,475 @@
+"""The particles' own pair passes in scatter form: each pair evaluated once.
+
+:mod:`.equations` evaluates every pair from both of its particles (gather form), which
+keeps threads race-free but doubles the pair work. Here the list holds each pair once
+(``j > i``: :func:`upper_pairs`); the pair term is computed once and added to ``i`` and,
+with the opposite sign, to ``j``. The pair force is one product ``m_i m_j F_ij (...)``
+added to one particle and subtracted from the other, so total momentum is conserved to
+round-off exactly as in the gather form.
+
+Threads: the query particles are cut into one contiguous chunk per thread with about
+equal pair counts (:func:`chunk_bounds`); each chunk scatters into its own rows of a
+buffer ``(chunks, particles, ...)``, and a last parallel loop sums the chunks per
+particle. No two threads write the same entry, and the result depends on the number of
+chunks only through the order of a few round-off sums. Rows of ghost particles receive
+their owned neighbours' contributions and are dropped: the ghost's owner evaluates the
+same pair.
+
+The equations are those of :mod:`.equations` (same arguments, same meaning); the passes
+here serve only a list of a particle set over itself.
+"""
+
+import functools
+import math
+
+import numba
+import numpy as np
+from numba import njit, prange
+
+from .equations import (_NO_RECORD, _SUPPORT2, _gradient_factor, _matvec, _stress_factor,
+                        _viscosity)
+from .kernels import kernel_norm, shape
+
+
+@njit(parallel=True, cache=True)
+def _count_upper(offsets, indices, n_query, counts):
+    for i in prange(n_query):
+        c = 0
+        for k in range(offsets[i], offsets[i + 1]):
+            if indices[k] > i:
+                c += 1
+        counts[i] = c
+
+
+@njit(parallel=True, cache=True)
+def _fill_upper(offsets, indices, n_query, half_offsets, half_indices):
+    for i in prange(n_query):
+        slot = half_offsets[i]
+        for k in range(offsets[i], offsets[i + 1]):
+            j = indices[k]
+            if j > i:
+                half_indices[slot] = j
+                slot += 1
+
+
+def upper_pairs(offsets, indices, n_query):
+    """The pairs (i, j > i) of a CSR list of the first n_query points over all points.
+
+    Ghost points (``j >= n_query``) are kept for every query: no query lists them.
+
+    Returns:
+        (offsets, indices) of the half list, the neighbours in their original order.
+    """
+    counts = np.empty(n_query, dtype=np.int64)
+    _count_upper(offsets, indices, n_query, counts)
+    half_offsets = np.zeros(n_query + 1, dtype=np.int64)
+    np.cumsum(counts, out=half_offsets[1:])
+    half_indices = np.empty(half_offsets[-1], dtype=indices.dtype)
+    _fill_upper(offsets, indices, n_query, half_offsets, half_indices)
+    return half_offsets, half_indices
+
+
+def chunk_bounds(offsets, n_chunks):
+    """Query boundaries of n_chunks contiguous chunks with about equal pair counts."""
+    n_query = offsets.shape[0] - 1
+    targets = np.linspace(0.0, float(offsets[-1]), n_chunks + 1)
+    bounds = np.searchsorted(offsets, targets).astype(np.int64)
+    bounds[0], bounds[-1] = 0, n_query
+    return np.maximum.accumulate(np.minimum(bounds, n_query))
+
+
+class ScatterBuffers:
+    """Per-chunk scatter rows of the half passes, kept between steps.
+
+    Args:
+        n_chunks: number of chunks (threads).
+        n_total: particles, owned and ghost.
+        dim: dimension.
+        conduction, xsph: allocate the rows of the conductivity and XSPH sums.
+    """
+
+    def __init__(self, n_chunks, n_total, dim, conduction, xsph):
+        self.key = (n_chunks, n_total, dim, conduction, xsph)
+        self.force = np.empty((n_chunks, n_total, dim))
+        self.heat = np.empty((n_chunks, n_total if conduction else 0))
+        self.xsph = np.empty((n_chunks, n_total if xsph else 0, dim))
+        # drho, work, deviatoric work
+        self.scalars = np.empty((n_chunks, n_total, 3))
+        self.grad = np.empty((n_chunks, n_total, dim, dim))
+
+    @staticmethod
+    def for_pass(buffers, n_total, dim, conduction, xsph):
+        """``buffers`` if they fit the current thread count and particles, else new ones."""
+        key = (numba.get_num_threads(), n_total, dim, conduction, xsph)
+        if buffers is not None and buffers.key == key:
+            return buffers
+        return ScatterBuffers(*key)
+
+
+@functools.lru_cache(maxsize=None)
+def specialised(kind, dim):
+    """The half passes compiled for one kernel and dimension (compile-time constants).
+
+    Returns:
+        (force_pass, material_pass) njit functions.
+    """
+    @njit(parallel=True, cache=True)
+    def force_pass(nq, offsets, indices, bounds, x, v, m, rho, h, c, P, R, e, p,
+                   alpha, beta, use_R, n_exp, inv_wdp, xsph_eps, alpha_u,
+                   acc, de, xsph, f_buf, de_buf, xs_buf,
+                   pair_j, pair_F, pair_Pi, pair_count):
+        """Momentum, conductivity and XSPH of the owned particles over a half list.
+
+        As :func:`.equations.force_pass` over a particle set and itself, overwriting
+        acc, de (if alpha_u > 0) and xsph (if xsph_eps > 0); the pair record is filled
+        over the half list. ``bounds``: :func:`chunk_bounds` of the list; f_buf, de_buf,
+        xs_buf: a :class:`ScatterBuffers`' force, heat and xsph rows.
+        """
+        norm = kernel_norm(kind, dim)
+        use_av = alpha > 0.0 or beta > 0.0
+        use_xsph = xsph_eps > 0.0
+        use_cond = alpha_u > 0.0
+        record = pair_count.shape[0] > 0
+        n_chunks = bounds.shape[0] - 1
+        n_total = x.shape[0]
+        for t in prange(n_chunks):
+            for i in range(n_total):
+                for a in range(dim):
+                    f_buf[t, i, a] = 0.0
+                if use_cond:
+                    de_buf[t, i] = 0.0
+                if use_xsph:
+                    for a in range(dim):
+                        xs_buf[t, i, a] = 0.0
+            for i in range(bounds[t], bounds[t + 1]):
+                mi = m[i]
+                xi0 = x[i, 0]
+                xi1 = x[i, 1] if dim >= 2 else 0.0
+                xi2 = x[i, 2] if dim == 3 else 0.0
+                vi0 = v[i, 0]
+                vi1 = v[i, 1] if dim >= 2 else 0.0
+                vi2 = v[i, 2] if dim == 3 else 0.0
+                hi = h[i]
+                ci = c[i]
+                rhoi = rho[i]
+                f0 = 0.0
+                f1 = 0.0
+                f2 = 0.0
+                heat = 0.0
+                s0 = 0.0
+                s1 = 0.0
+                s2 = 0.0
+                found = offsets[i]
+                for k in range(offsets[i], offsets[i + 1]):
+                    j = indices[k]
+                    d0 = xi0 - x[j, 0]
+                    d1 = xi1 - x[j, 1] if dim >= 2 else 0.0
+                    d2 = xi2 - x[j, 2] if dim == 3 else 0.0
+                    r2 = d0 * d0 + d1 * d1 + d2 * d2
+                    hij = 0.5 * (hi + h[j])
+                    if r2 >= _SUPPORT2 * hij * hij:  # the skin's pairs
+                        continue
+                    q = math.sqrt(r2) / hij
+                    F = _gradient_factor(kind, dim, norm, q, hij)
+                    slot = found
+                    if record:
+                        pair_j[slot] = j
+                        pair_F[slot] = F
+                        found += 1
+                    # (P_i + P_j) . x_ij
+                    t0, t1, t2 = _matvec(dim, P, i, d0, d1, d2)
+                    u0, u1, u2 = _matvec(dim, P, j, d0, d1, d2)
+                    t0 += u0
+                    t1 += u1
+                    t2 += u2
+                    if use_R:
+                        fn = _stress_factor(kind, dim, q, inv_wdp, n_exp)
+                        u0, u1, u2 = _matvec(dim, R, i, d0, d1, d2)
+                        w0, w1, w2 = _matvec(dim, R, j, d0, d1, d2)
+                        t0 += fn * (u0 + w0)
+                        t1 += fn * (u1 + w1)
+                        t2 += fn * (u2 + w2)
+                    vd0 = vi0 - v[j, 0]
+                    vd1 = vi1 - v[j, 1] if dim >= 2 else 0.0
+                    vd2 = vi2 - v[j, 2] if dim == 3 else 0.0
+                    if use_av:
+                        visc = _viscosity(alpha, beta, vd0 * d0 + vd1 * d1 + vd2 * d2, r2,
+                                          hij, ci, c[j], rhoi, rho[j])
+                        if record:
+                            pair_Pi[slot] = visc
+                        t0 -= visc * d0
+                        t1 -= visc * d1
+                        t2 -= visc * d2
+                    mj = m[j]
+                    pair = mi * mj * F  # the force on i is pair * t, on j its negative
+                    g0 = pair * t0
+                    f0 += g0
+                    f_buf[t, j, 0] -= g0
+                    if dim >= 2:
+                        g1 = pair * t1
+                        f1 += g1
+                        f_buf[t, j, 1] -= g1
+                    if dim == 3:
+                        g2 = pair * t2
+                        f2 += g2
+                        f_buf[t, j, 2] -= g2
+                    if use_cond:
+                        rhom = 0.5 * (rhoi + rho[j])
+                        vsig = math.sqrt(abs(p[i] - p[j]) / rhom)
+                        flux = alpha_u * vsig * (e[i] - e[j]) / rhom * F * math.sqrt(r2)
+                        heat += mj * flux
+                        de_buf[t, j] -= mi * flux
+                    if use_xsph:
+                        w = norm / (hij ** dim) * shape(kind, dim, q) / (
+                            0.5 * (rhoi + rho[j]))
+                        s0 -= mj * w * vd0
+                        xs_buf[t, j, 0] += mi * w * vd0
+                        if dim >= 2:
+                            s1 -= mj * w * vd1
+                            xs_buf[t, j, 1] += mi * w * vd1
+                        if dim == 3:
+                            s2 -= mj * w * vd2
+                            xs_buf[t, j, 2] += mi * w * vd2
+                if record:
+                    pair_count[i] = found - offsets[i]
+                f_buf[t, i, 0] += f0
+                if dim >= 2:
+                    f_buf[t, i, 1] += f1
+                if dim == 3:
+                    f_buf[t, i, 2] += f2
+                if use_cond:
+                    de_buf[t, i] += heat
+                if use_xsph:
+                    xs_buf[t, i, 0] += s0
+                    if dim >= 2:
+                        xs_buf[t, i, 1] += s1
+                    if dim == 3:
+                        xs_buf[t, i, 2] += s2
+        for i in prange(nq):
+            inv_m = 1.0 / m[i]
+            for a in range(dim):
+                s = 0.0
+                for t in range(n_chunks):
+                    s += f_buf[t, i, a]
+                acc[i, a] = s * inv_m
+            if use_cond:
+                s = 0.0
+                for t in range(n_chunks):
+                    s += de_buf[t, i]
+                de[i] = s
+            if use_xsph:
+                for a in range(dim):
+                    s = 0.0
+                    for t in range(n_chunks):
+                        s += xs_buf[t, i, a]
+                    xsph[i, a] = xsph_eps * s
+
+    @njit(parallel=True, cache=True)
+    def material_pass(nq, offsets, indices, bounds, x, v, vo, m, rho, h, c, P, R, p,
+                      do_work, full_L, alpha, beta, use_R, n_exp, inv_wdp,
+                      work, work_dev, L, drho, volume_rate, s_buf, g_buf,
+                      pair_j, pair_F, pair_Pi, pair_count):
+        """Pair work and kinematic rates of the owned particles over a half list.
+
+        As :func:`.equations.material_pass` over a particle set and itself (x, vo: the
+        force pass's positions and velocities, v: after the kick), overwriting work,
+        work_dev, L (the dim x dim block, if full_L) and drho. s_buf, g_buf: a
+        :class:`ScatterBuffers`' scalars and grad rows.
+        """
+        norm = kernel_norm(kind, dim)
+        use_av = alpha > 0.0 or beta > 0.0
+        recorded = pair_count.shape[0] > 0
+        n_chunks = bounds.shape[0] - 1
+        n_total = x.shape[0]
+        for t in prange(n_chunks):
+            for i in range(n_total):
+                for a in range(3):
+                    s_buf[t, i, a] = 0.0
+                if full_L:
+                    for a in range(dim):
+                        for b in range(dim):
+                            g_buf[t, i, a, b] = 0.0
+            for i in range(bounds[t], bounds[t + 1]):
+                mi = m[i]
+                rhoi = rho[i]
+                vol_i = mi / rhoi
+                pr_i = p[i] / (rhoi * rhoi)
+                xi0 = x[i, 0]
+                xi1 = x[i, 1] if dim >= 2 else 0.0
+                xi2 = x[i, 2] if dim == 3 else 0.0
+                vi0 = v[i, 0]
+                vi1 = v[i, 1] if dim >= 2 else 0.0
+                vi2 = v[i, 2] if dim == 3 else 0.0
+                voi0 = vo[i, 0]
+                voi1 = vo[i, 1] if dim >= 2 else 0.0
+                voi2 = vo[i, 2] if dim == 3 else 0.0
+                hi = h[i]
+                ci = c[i]
+                # G = sum_j (m_j/rho_j) F (v_j - v_i) (x) x_ij
+                g00 = g01 = g02 = g10 = g11 = g12 = g20 = g21 = g22 = 0.0
+                dr = 0.0
+                wk = 0.0
+                wd = 0.0
+                stop = offsets[i] + pair_count[i] if recorded else offsets[i + 1]
+                for k in range(offsets[i], stop):
+                    j = pair_j[k] if recorded else indices[k]
+                    d0 = xi0 - x[j, 0]
+                    d1 = xi1 - x[j, 1] if dim >= 2 else 0.0
+                    d2 = xi2 - x[j, 2] if dim == 3 else 0.0
+                    r2 = d0 * d0 + d1 * d1 + d2 * d2
+                    hij = 0.5 * (hi + h[j])
+                    if recorded:
+                        F = pair_F[k]
+                        q = math.sqrt(r2) / hij if use_R else 0.0
+                    else:
+                        if r2 >= _SUPPORT2 * hij * hij:
+                            continue
+                        q = math.sqrt(r2) / hij
+                        F = _gradient_factor(kind, dim, norm, q, hij)
+                    mj = m[j]
+                    vol_j = mj / rho[j]
+                    u0 = v[j, 0] - vi0
+                    u1 = v[j, 1] - vi1 if dim >= 2 else 0.0
+                    u2 = v[j, 2] - vi2 if dim == 3 else 0.0
+                    # the pair's divergence term, the same for both particles
+                    div = F * (u0 * d0 + u1 * d1 + u2 * d2)
+                    if volume_rate:
+                        dr -= vol_j * div
+                        s_buf[t, j, 0] -= vol_i * div
+                    else:
+                        dr -= mj * div
+                        s_buf[t, j, 0] -= mi * div
+                    if full_L:
+                        # (v_j - v_i) (x) x_ij F is also j's term: both factors change sign
+                        e00 = F * u0 * d0
+                        g00 += vol_j * e00
+                        g_buf[t, j, 0, 0] += vol_i * e00
+                        if dim >= 2:
+                            e01 = F * u0 * d1
+                            e10 = F * u1 * d0
+                            e11 = F * u1 * d1
+                            g01 += vol_j * e01
+                            g10 += vol_j * e10
+                            g11 += vol_j * e11
+                            g_buf[t, j, 0, 1] += vol_i * e01
+                            g_buf[t, j, 1, 0] += vol_i * e10
+                            g_buf[t, j, 1, 1] += vol_i * e11
+                        if dim == 3:
+                            e02 = F * u0 * d2
+                            e12 = F * u1 * d2
+                            e20 = F * u2 * d0
+                            e21 = F * u2 * d1
+                            e22 = F * u2 * d2
+                            g02 += vol_j * e02
+                            g12 += vol_j * e12
+                            g20 += vol_j * e20
+                            g21 += vol_j * e21
+                            g22 += vol_j * e22
+                            g_buf[t, j, 0, 2] += vol_i * e02
+                            g_buf[t, j, 1, 2] += vol_i * e12
+                            g_buf[t, j, 2, 0] += vol_i * e20
+                            g_buf[t, j, 2, 1] += vol_i * e21
+                            g_buf[t, j, 2, 2] += vol_i * e22
+                    if do_work:
+                        # vbar_j - vbar_i: with x_ij, j's term too
+                        o0 = voi0 - vo[j, 0]
+                        o1 = voi1 - vo[j, 1] if dim >= 2 else 0.0
+                        o2 = voi2 - vo[j, 2] if dim == 3 else 0.0
+                        w0 = 0.5 * (u0 - o0)
+                        w1 = 0.5 * (u1 - o1)
+                        w2 = 0.5 * (u2 - o2)
+                        wx = w0 * d0 + w1 * d1 + w2 * d2
+                        a0, a1, a2 = _matvec(dim, P, i, d0, d1, d2)
+                        b0, b1, b2 = _matvec(dim, P, j, d0, d1, d2)
+                        wpi = w0 * a0 + w1 * a1 + w2 * a2
+                        wpj = w0 * b0 + w1 * b1 + w2 * b2
+                        pr_j = p[j] / (rho[j] * rho[j])
+                        # deviatoric: S/rho^2 = P + p/rho^2 I
+                        wd += mj * F * (wpi + pr_i * wx)
+                        s_buf[t, j, 2] += mi * F * (wpj + pr_j * wx)
+                        if use_R:
+                            fn = _stress_factor(kind, dim, q, inv_wdp, n_exp)
+                            a0, a1, a2 = _matvec(dim, R, i, d0, d1, d2)
+                            b0, b1, b2 = _matvec(dim, R, j, d0, d1, d2)
+                            wpi += fn * (w0 * a0 + w1 * a1 + w2 * a2)
+                            wpj += fn * (w0 * b0 + w1 * b1 + w2 * b2)
+                        if use_av:
+                            visc = pair_Pi[k] if recorded else _viscosity(
+                                alpha, beta, o0 * d0 + o1 * d1 + o2 * d2, r2, hij, ci,
+                                c[j], rhoi, rho[j])
+                            wpi -= 0.5 * visc * wx
+                            wpj -= 0.5 * visc * wx
+                        wk += mj * F * wpi
+                        s_buf[t, j, 1] += mi * F * wpj
+                s_buf[t, i, 0] += dr
+                s_buf[t, i, 1] += wk
+                s_buf[t, i, 2] += wd
+                if full_L:
+                    g_buf[t, i, 0, 0] += g00
+                    if dim >= 2:
+                        g_buf[t, i, 0, 1] += g01
+                        g_buf[t, i, 1, 0] += g10
+                        g_buf[t, i, 1, 1] += g11
+                    if dim == 3:
+                        g_buf[t, i, 0, 2] += g02
+                        g_buf[t, i, 1, 2] += g12
+                        g_buf[t, i, 2, 0] += g20
+                        g_buf[t, i, 2, 1] += g21
+                        g_buf[t, i, 2, 2] += g22
+        for i in prange(nq):
+            dr = 0.0
+            wk = 0.0
+            wd = 0.0
+            for t in range(n_chunks):
+                dr += s_buf[t, i, 0]
+                wk += s_buf[t, i, 1]
+                wd += s_buf[t, i, 2]
+            drho[i] = rho[i] * dr if volume_rate else dr
+            if do_work:
+                work[i] = wk
+                work_dev[i] = wd
+            if full_L:
+                for a in range(3):
+                    for b in range(3):
+                        L[i, a, b] = 0.0
+                for a in range(dim):
+                    for b in range(dim):
+                        s = 0.0
+                        for t in range(n_chunks):
+                            s += g_buf[t, i, a, b]
+                        L[i, a, b] = s
+
+    return force_pass, material_pass
+
+
+def force_pass(kind, dim, nq, offsets, indices, x, v, m, rho, h, c, P, R, e, p, alpha, beta,
+               use_R, n_exp, inv_wdp, xsph_eps, alpha_u, acc, de, xsph, *, buffers,
+               record=None):
+    """Momentum, conductivity and XSPH over a half list; see ``specialised(kind, dim)[0]``.
+
+    Args:
+        buffers: the :class:`ScatterBuffers` of this pass (:meth:`ScatterBuffers.for_pass`).
+        record: a :class:`.equations.PairRecord` over the half list to fill, or None.
+    """
+    bounds = chunk_bounds(offsets, buffers.key[0])
+    specialised(kind, dim)[0](
+        nq, offsets, indices, bounds, x, v, m, rho, h, c, P, R, e, p, alpha, beta, use_R,
+        n_exp, inv_wdp, xsph_eps, alpha_u, acc, de, xsph, buffers.force, buffers.heat,
+        buffers.xsph, *(_NO_RECORD if record is None else record.arrays()))
+
+
+def material_pass(kind, dim, nq, offsets, indices, x, v, vo, m, rho, h, c, P, R, p, do_work,
+                  full_L, alpha, beta, use_R, n_exp, inv_wdp, work, work_dev, L, drho,
+                  volume_rate, *, buffers, record=None):
+    """Pair work and kinematic rates over a half list; see ``specialised(kind, dim)[1]``.
+
+    Args:
+        buffers: the :class:`ScatterBuffers` of this pass.
+        record: the :class:`.equations.PairRecord` of :func:`force_pass` over the same
+            half list and positions, or None to evaluate the list.
+    """
+    bounds = chunk_bounds(offsets, buffers.key[0])
+    specialised(kind, dim)[1](
+        nq, offsets, indices, bounds, x, v, vo, m, rho, h, c, P, R, p, do_work, full_L,
+        alpha, beta, use_R, n_exp, inv_wdp, work, work_dev, L, drho, volume_rate,
+        buffers.scalars, buffers.grad, *(_NO_RECORD if record is None else record.arrays()))

@@ -1,0 +1,96 @@
+"""The scatter-form passes (each pair once) against the gather-form passes (each pair from
+both sides): the same sums to round-off, on a disordered cloud with variable h, ghosts and
+every optional term, for one and several chunks."""
+
+import numba
+import numpy as np
+import pytest
+
+from dolfinx_sph.sph import equations, half_pairs
+from dolfinx_sph.sph.neighbours import neighbour_pairs
+
+#: Relative agreement of two summation orders of the same pair terms.
+ROUND_OFF = 1e-12
+GHOSTS = 40
+
+
+def _cloud(dim, seed=3):
+    rng = np.random.default_rng(seed)
+    side = {1: 200, 2: 18, 3: 9}[dim]
+    dx = 1.0e-3
+    grid = np.stack(np.meshgrid(*[np.arange(side) * dx] * dim, indexing="ij"), -1)
+    x = grid.reshape(-1, dim) + 0.15 * dx * rng.standard_normal((side ** dim, dim))
+    n = x.shape[0]
+    sym = rng.standard_normal((n, dim, dim))
+    return dict(
+        x=x, h=1.3 * dx * (1.0 + 0.2 * rng.random(n)),
+        v=rng.standard_normal((n, dim)), vo=rng.standard_normal((n, dim)),
+        m=2.7e-6 * (1.0 + 0.2 * rng.random(n)), rho=2700.0 * (1.0 + 0.1 * rng.random(n)),
+        c=5000.0 * (1.0 + 0.1 * rng.random(n)), e=1e5 * rng.random(n),
+        p=1e8 * rng.standard_normal(n), P=sym + sym.transpose(0, 2, 1),
+        R=0.1 * (sym + sym.transpose(0, 2, 1)) ** 2)
+
+
+def _relative(a, b):
+    return float(np.abs(a - b).max() / np.abs(a).max())
+
+
+def test_upper_pairs_hold_each_pair_once_and_keep_ghosts():
+    s = _cloud(2)
+    nq = s["x"].shape[0] - GHOSTS
+    off, ind = neighbour_pairs(s["x"], s["h"], n_query=nq)
+    hoff, hind = half_pairs.upper_pairs(off, ind, nq)
+    rows = np.repeat(np.arange(nq), np.diff(off))
+    full = {(min(i, j), max(i, j)) for i, j in zip(rows, ind)}
+    half_rows = np.repeat(np.arange(nq), np.diff(hoff))
+    half = list(zip(half_rows, hind))
+    assert len(half) == len(set(half)) == len(full)
+    assert set(half) == full
+    assert all(j > i for i, j in half)
+    bounds = half_pairs.chunk_bounds(hoff, 3)
+    assert bounds[0] == 0 and bounds[-1] == nq and np.all(np.diff(bounds) >= 0)
+
+
+@pytest.mark.parametrize("dim", [1, 2, 3])
+@pytest.mark.parametrize("threads", [1, 2])
+def test_half_passes_equal_the_gather_passes(dim, threads):
+    before = numba.get_num_threads()
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    try:
+        _compare(dim)
+    finally:
+        numba.set_num_threads(before)
+
+
+def _compare(dim):
+    s = _cloud(dim)
+    x, v, vo, m, rho, h, c, e, p, P, R = (s[k] for k in
+                                          ("x", "v", "vo", "m", "rho", "h", "c", "e", "p",
+                                           "P", "R"))
+    n = x.shape[0]
+    nq = n - GHOSTS
+    off, ind = neighbour_pairs(x, h, n_query=nq, skin=0.3 * h.max())
+    hoff, hind = half_pairs.upper_pairs(off, ind, nq)
+    options = (1.0, 2.0, True, 4, 1.3, 0.3, 0.5)  # alpha, beta, R, n, 1/w(dp), xsph, alpha_u
+    gather = [np.zeros((nq, dim)), np.zeros(nq), np.zeros((nq, dim))]
+    equations.force_pass(0, dim, nq, off, ind, x, vo, m, rho, h, c, P, R, e, p,
+                         x, vo, m, rho, h, c, P, R, e, p, *options, *gather, False, False)
+    buffers = half_pairs.ScatterBuffers.for_pass(None, n, dim, True, True)
+    record = equations.PairRecord(hind.shape[0], nq, True)
+    scatter = [np.zeros((nq, dim)), np.zeros(nq), np.zeros((nq, dim))]
+    half_pairs.force_pass(0, dim, nq, hoff, hind, x, vo, m, rho, h, c, P, R, e, p, *options,
+                          *scatter, buffers=buffers, record=record)
+    for a, b in zip(gather, scatter):  # acceleration, conduction, XSPH
+        assert _relative(a, b) < ROUND_OFF
+    for volume_rate in (False, True):
+        ref = [np.zeros(nq), np.zeros(nq), np.zeros((nq, 3, 3)), np.zeros(nq)]
+        equations.material_pass(0, dim, nq, off, ind, x, v, h, vo, rho, c, P, R, p,
+                                x, v, m, rho, h, vo, c, True, True, 1.0, 2.0, True, 4, 1.3,
+                                *ref, False, volume_rate)
+        for rec in (record, None):  # the force pass's pairs, or the list evaluated
+            out = [np.zeros(nq), np.zeros(nq), np.zeros((nq, 3, 3)), np.zeros(nq)]
+            half_pairs.material_pass(0, dim, nq, hoff, hind, x, v, vo, m, rho, h, c, P, R,
+                                     p, True, True, 1.0, 2.0, True, 4, 1.3, *out,
+                                     volume_rate, buffers=buffers, record=rec)
+            for a, b in zip(ref, out):  # work, deviatoric work, L, drho
+                assert _relative(a, b) < ROUND_OFF
