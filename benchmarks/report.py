@@ -45,7 +45,8 @@ from mpi4py import MPI
 import dolfinx.mesh
 
 from dolfinx_sph import ExplicitSolid, Simulation, tag_boundary_facets
-from dolfinx_sph.coupling.problems import (HERTZ_BLOCK_RATIO, HERTZ_RADIUS, HERTZ_SPEED,
+from dolfinx_sph.coupling.problems import (HERTZ_BLOCK, HERTZ_BLOCK_RATIO, HERTZ_CORE,
+                                           HERTZ_GROWTH, HERTZ_RADIUS, HERTZ_SPEED,
                                            hertz_impact, hertz_reference, transmission)
 from dolfinx_sph.detonation import DEFAULT_WIDTH, plane_slab
 from dolfinx_sph.materials import elastic, hmx_jo9159_proxy
@@ -574,9 +575,14 @@ def case_hertz(resolutions):
                          "against the same measures of the exact Hertz history (1 % momentum "
                          f"thresholds: t_c = {ref['t_c_measured'] * 1e6:.2f} us, windowed "
                          f"F_max = {ref['F_max_measured']:.0f} N; "
-                         "coupling.problems.contact_figures). 3-D, block 20 x 10 x 20 mm "
-                         f"fixed at its bottom, cells {HERTZ_BLOCK_RATIO:g} x the particle spacing "
-                         "(FE only: the ball's cell size); resolution = particles (FE ball: "
+                         "coupling.problems.contact_figures). 3-D, block "
+                         f"{HERTZ_BLOCK[0] * HERTZ_RADIUS * 1e3:g} x "
+                         f"{HERTZ_BLOCK[1] * HERTZ_RADIUS * 1e3:g} x "
+                         f"{HERTZ_BLOCK[0] * HERTZ_RADIUS * 1e3:g} mm fixed at its bottom, "
+                         f"cells {HERTZ_BLOCK_RATIO:g} x the particle spacing (FE only: the "
+                         f"ball's cell size) within {HERTZ_CORE * HERTZ_RADIUS * 1e3:g} mm of "
+                         f"the pole, growing by {HERTZ_GROWTH:g} per cell beyond; resolution "
+                         "= particles (FE ball: "
                          "cells) across the diameter; matching and plain hybrid in contact "
                          "mode",
             "resolution_label": "particles per diameter", "converge": True,

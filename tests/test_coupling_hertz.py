@@ -40,9 +40,10 @@ def _check(r, record_property):
 
 
 def test_matching_degree_ball_on_block(record_property):
-    """Measured (n = 12): t_c 0.2 % off, F_max 5.6 % low, restitution 0.86, no particle
-    inside a cell (n = 8 / 16 / 20: 1.2 / 2.8 / 4.7 % and 7.8 / 1.8 / 0.9 %; at 20 one
-    particle ends inside); the same on 2 ranks to round-off."""
+    """Measured (n = 12, block cells = spacing): t_c 2.0 % long, F_max 8.2 % low,
+    restitution 0.86, no particle inside a cell (n = 16 / 20: t_c 0.7 / 2.9 % short,
+    F_max 4.6 / 2.0 % low; at 20 one particle ends inside); the same on 2 ranks to
+    round-off."""
     r = hertz_impact("matching", N_PARTICLES)
     _check(r, record_property)
     assert r["penetrations"] == 0
@@ -51,14 +52,14 @@ def test_matching_degree_ball_on_block(record_property):
 
 
 def test_master_slave_ball_on_block(record_property):
-    """Measured (n = 12): t_c 2.6 % long, F_max 4.5 % low."""
+    """Measured (n = 12): t_c 1.6 % long, F_max 3.1 % low, restitution 0.94."""
     r = hertz_impact("master-slave", N_PARTICLES)
     _check(r, record_property)
     assert r["penetrations"] == 0
 
 
 def test_fe_ball_on_block_with_penalty_contact(record_property):
-    """Measured (n = 16): t_c 8.2 % long, F_max 8.4 % low."""
+    """Measured (n = 16): t_c 10.0 % long, F_max 10.4 % low, restitution 0.84."""
     r = hertz_impact("fe-penalty", N_FE)
     _check(r, record_property)
 

@@ -90,3 +90,23 @@ def test_tube_volume_and_orientation():
     exact = np.pi * (0.012**2 - 0.010**2) * 0.03
     assert jmin > 0.0
     assert abs(volume / exact - _polygon_area_ratio(n_around)) < 1e-12
+
+
+def test_graded_box_keeps_its_core_cells_and_volume():
+    cell, core, growth = 1.0e-3, 3.0e-3, 1.25
+    axis = shapes.graded_axis(0.02, cell, core, growth)
+    steps = np.diff(axis)
+    assert axis[0] == 0.0 and axis[-1] == pytest.approx(0.02, rel=1e-12)
+    assert np.allclose(steps[:3], cell)                 # uniform up to the core
+    assert np.allclose(steps[4:-1] / steps[3:-2], growth)  # then geometric
+    assert steps.max() < 1.5 * growth * steps[-2]       # the last one only stretched
+    across = np.concatenate([-axis[:0:-1], axis])
+    mesh = shapes.from_pieces(MPI.COMM_WORLD, [shapes.tensor_geometry([across, -axis[::-1],
+                                                                       across])])
+    volume, jmin = _volume_and_min_jacobian(mesh)
+    assert volume == pytest.approx(0.04 * 0.02 * 0.04, rel=1e-12)
+    assert jmin > 0
+    with pytest.raises(ValueError, match="growth >= 1"):
+        shapes.graded_axis(1.0, 0.1, 0.2, 0.9)
+    with pytest.raises(ValueError, match="strictly increasing"):
+        shapes.tensor_geometry([np.array([0.0, 1.0]), np.array([1.0, 0.0])])

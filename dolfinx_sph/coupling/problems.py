@@ -334,11 +334,18 @@ HERTZ_TAU = 2.9433
 #: Run length over t_c(Hertz); initial gap over delta_max; rings of FE ball nodes around
 #: the pole in the contact patch of the fe-penalty run.
 HERTZ_RUN, HERTZ_GAP, HERTZ_PATCH = 1.4, 0.01, 3
-#: Block width (x and z) and thickness (y) in ball radii. The contact radius is 0.19 R at
-#: 30 m/s: the block is 21 a wide and 10.5 a thick, and its fixed bottom adds a few % of
-#: compliance-free depth over the half-space. Its waves do come back within t_c (the round
-#: trip through 2 R takes 3.3 us): Hertz is the quasi-static limit, which they average to.
-HERTZ_BLOCK = (4.0, 2.0)
+#: Block width (x and z) and thickness (y) in ball radii: the half-space. The contact
+#: radius is 0.19 R at 30 m/s, so the block is 42 a wide and 21 a thick. Measured with the
+#: matching coupling at 16 particles across (block cells = spacing): t_c -2.75 % with a
+#: block 4 R x 2 R (its fixed bottom and free sides near the contact shorten the contact),
+#: +1.2 % at 4 x 4, -0.7 % at 8 x 4 and -0.9 % at 16 x 8. Its waves come back within t_c
+#: (the round trip through 4 R takes 6.5 us): Hertz is the quasi-static limit, which they
+#: average to.
+HERTZ_BLOCK = (8.0, 4.0)
+#: The block's cells have the coupled size within HERTZ_CORE radii of the pole (across and
+#: in depth: 2.6 contact radii) and grow by HERTZ_GROWTH per cell beyond: 8 x 4 R in
+#: 10 976 cells gave the contact time and peak force of 131 072 uniform ones to 0.1 %.
+HERTZ_CORE, HERTZ_GROWTH = 0.5, 1.2
 #: Block cell size over particle spacing of the coupled Hertz runs in the report and in
 #: benchmarks/coupling_accuracy.py: coarser than the particles, so that the matching
 #: degree (eps = 2) differs from the plain hybrid's eps = 1 (at 1 they are one method).
@@ -405,11 +412,14 @@ def contact_figures(t, p, scale, t_c):
 
 def _hertz_block(cell, radius):
     """(nodes, hexahedra) of the block under the ball: top face y = 0, centred on the
-    axis (an even cell count across, so a node lies under the pole), cells of size cell."""
+    axis (a node under the pole), cells of size cell within HERTZ_CORE radii of the pole
+    across and deep, growing by HERTZ_GROWTH per cell beyond."""
     width, thick = (f * radius for f in HERTZ_BLOCK)
-    nw, nt = 2 * max(1, int(round(0.5 * width / cell))), max(1, int(round(thick / cell)))
-    lo, hi = [-0.5 * width, -thick, -0.5 * width], [0.5 * width, 0.0, 0.5 * width]
-    return shapes.box_geometry(lo, hi, [nw, nt, nw]), thick
+    core = HERTZ_CORE * radius
+    half = shapes.graded_axis(0.5 * width, cell, core, HERTZ_GROWTH)
+    across = np.concatenate([-half[:0:-1], half])
+    depth = -shapes.graded_axis(thick, cell, core, HERTZ_GROWTH)[::-1]
+    return shapes.tensor_geometry([across, depth, across]), thick
 
 
 def _hertz_fe_ball(n, radius, speed, gap, comm):

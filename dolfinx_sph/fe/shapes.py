@@ -102,11 +102,48 @@ def box_geometry(lo, hi, n, *, cell=None):
         raise ValueError(f"hi = {hi.tolist()} must exceed lo = {lo.tolist()} in every direction")
     for count in n:
         _check_count("cells per direction", count)
-    axes = [np.linspace(a, b, m + 1) for a, b, m in zip(lo, hi, n)]
+    return tensor_geometry([np.linspace(a, b, m + 1) for a, b, m in zip(lo, hi, n)],
+                           cell=cell)
+
+
+def tensor_geometry(axes, *, cell=None):
+    """Nodes and cells of a box whose node planes lie at the given coordinates (a graded
+    box: fine cells where the action is, coarse ones in the far field).
+
+    Args:
+        axes: 2 or 3 strictly increasing arrays of node coordinates, one per direction, m.
+        cell: as in :func:`box_geometry`.
+    """
+    axes = [np.asarray(a, dtype=np.float64) for a in axes]
+    if len(axes) not in (2, 3) or any(a.ndim != 1 or a.size < 2 or np.any(np.diff(a) <= 0)
+                                      for a in axes):
+        raise ValueError("tensor_geometry: give 2 or 3 strictly increasing arrays of at "
+                         "least 2 node coordinates, one per direction")
     grid = np.meshgrid(*axes, indexing="ij")
     x = np.stack([g.reshape(-1, order="F") for g in grid], axis=1)
-    cell = cell or ("quadrilateral" if len(lo) == 2 else "hexahedron")
-    return _finish(x, _grid_cells([m + 1 for m in n]), cell, float(np.max(hi - lo)))
+    cell = cell or ("quadrilateral" if len(axes) == 2 else "hexahedron")
+    return _finish(x, _grid_cells([a.size for a in axes]), cell,
+                   float(max(a[-1] - a[0] for a in axes)))
+
+
+def graded_axis(length, cell, core, growth):
+    """Node coordinates from 0 to length: steps of ``cell`` up to ``core``, then each step
+    ``growth`` times the last, the last one stretched to end at length.
+
+    Raises:
+        ValueError: non-positive sizes, or growth below 1.
+    """
+    if not (length > 0 and cell > 0 and core >= 0 and growth >= 1.0):
+        raise ValueError(f"graded_axis: length = {length}, cell = {cell}, core = {core} "
+                         f"and growth = {growth}: sizes must be > 0 (core >= 0), growth >= 1")
+    nodes = [0.0]
+    step = cell
+    while nodes[-1] + step < length - 0.5 * step:
+        nodes.append(nodes[-1] + step)
+        if nodes[-1] >= core - 1e-9 * cell:
+            step *= growth
+    nodes.append(length)
+    return np.array(nodes)
 
 
 def disc_geometry(centre, radius, n, *, cell="quadrilateral"):
