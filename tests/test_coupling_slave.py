@@ -296,3 +296,22 @@ def test_absent_tag_names_the_fix():
         MasterSlaveCoupling(solid, sph, tags, 7)
     with pytest.raises(ValueError, match="facet tag 9 marks no facet.*pass a tag"):
         FacetContact(solid, tags, 9, 2)
+
+
+def test_reach_pairs_equal_brute_force_with_far_field_facets():
+    """The pre-filters of ``surface.reach_pairs`` (facets whose reach meets the points'
+    box, points in those facets' box) drop no pair: small facets near a cloud beside large
+    far-field ones, as on a graded block."""
+    from dolfinx_sph.coupling.surface import reach_pairs
+    rng = np.random.default_rng(5)
+    x = rng.uniform(-1.0, 1.0, (400, 3)) * [1.0, 0.3, 1.0] + [0.0, 0.5, 0.0]
+    near = rng.uniform(-1.5, 1.5, (60, 3)) * [1.0, 0.0, 1.0]
+    far = rng.uniform(-20.0, 20.0, (40, 3)) * [1.0, 0.0, 1.0]
+    centre = np.vstack([near, far])
+    reach = np.concatenate([np.full(60, 0.4), np.full(40, 6.0)])
+    facets, points, off, ind = reach_pairs(centre, reach, x)
+    rows = facets[np.repeat(np.arange(len(facets)), np.diff(off))]
+    found = set(zip(rows.tolist(), points[ind].tolist()))
+    dist = np.linalg.norm(centre[:, None, :] - x[None, :, :], axis=2)
+    exact = set(zip(*[a.tolist() for a in np.nonzero(dist < reach[:, None])]))
+    assert found == exact and len(exact) > 100

@@ -19,7 +19,7 @@ from mpi4py import MPI
 
 from dolfinx_sph.coupling import kernels
 from dolfinx_sph.coupling.subcells import subcell_table
-from dolfinx_sph.coupling.surface import CouplingSurface
+from dolfinx_sph.coupling.surface import CouplingSurface, reach_pairs
 from dolfinx_sph.parallel.exchange import forward, return_to_owner, route_from_csr
 from dolfinx_sph.parallel.ghosts import send_to_boxes
 from dolfinx_sph.sph import SUPPORT, Sources, cross_pairs
@@ -186,12 +186,8 @@ class MatchingDegreeCoupling:
         count, hsum = np.zeros(len(size)), np.zeros(len(size))
         touching = np.zeros(len(size))
         if len(size) and len(xp):
-            lo = (centre - reach[:, None]).min(axis=0)
-            hi = (centre + reach[:, None]).max(axis=0)
-            near = np.flatnonzero(np.all((xp > lo) & (xp < hi), axis=1))
-            # cross_pairs' criterion r < SUPPORT (h_q + h_s) / 2 with h_s = 0 is r < reach
-            off, ind = cross_pairs(centre, 2.0 * reach / SUPPORT, xp[near], np.zeros(len(near)))
-            rows = np.repeat(np.arange(len(size)), np.diff(off))
+            facets, near, off, ind = reach_pairs(centre, reach, xp)
+            rows = facets[np.repeat(np.arange(len(facets)), np.diff(off))]
             count = np.bincount(rows, minlength=len(size)).astype(np.float64)
             hsum = np.bincount(rows, weights=hp[near][ind], minlength=len(size))
             if self.mode == "contact":

@@ -19,8 +19,7 @@ from mpi4py import MPI
 from numba import njit
 
 from dolfinx_sph.coupling.kernels import projection_coordinates
-from dolfinx_sph.coupling.surface import CouplingSurface
-from dolfinx_sph.sph import SUPPORT, cross_pairs
+from dolfinx_sph.coupling.surface import CouplingSurface, reach_pairs
 
 logger = logging.getLogger(__name__)
 
@@ -152,12 +151,30 @@ def push_back(xs, vs, ms, slaves, own, xm, vm, mm, simplices, simplex_facet, out
     best_w = np.empty(nsv)
     normal = np.empty(dim)
     lo, hi = _grown_boxes(xm, simplices, simplex_facet, depth)
+    # the simplices whose grown box meets the slaves' box: every slave's candidates
+    box_lo = np.full(dim, np.inf)
+    box_hi = np.full(dim, -np.inf)
+    for k in range(slaves.shape[0]):
+        for d in range(dim):
+            box_lo[d] = min(box_lo[d], xs[slaves[k], d])
+            box_hi[d] = max(box_hi[d], xs[slaves[k], d])
+    near = np.ones(simplices.shape[0], dtype=np.bool_)
+    for j in range(simplices.shape[0]):
+        for d in range(dim):
+            if hi[j, d] < box_lo[d] or lo[j, d] > box_hi[d]:
+                near[j] = False
+    candidates = np.flatnonzero(near)
+    near_simplices = simplices[candidates]
+    near_facet = simplex_facet[candidates]
+    near_lo = lo[candidates]
+    near_hi = hi[candidates]
     for k in range(slaves.shape[0]):
         i = slaves[k]
-        best, best_gap = _deepest(xs[i], own[k], xm, simplices, simplex_facet, outward,
-                                  depth, GAP_TOL, lo, hi, weights, best_w, normal)
+        best, best_gap = _deepest(xs[i], own[k], xm, near_simplices, near_facet, outward,
+                                  depth, GAP_TOL, near_lo, near_hi, weights, best_w, normal)
         if best < 0:
             continue
+        best = candidates[best]
         count += 1
         if not apply:
             continue
@@ -307,9 +324,10 @@ class _SlaveContact:
             solid.comm.allgather(self.nodes.index(slave_nodes))))
         self.diagnostics = {}
 
-    def _slaves(self, xm, vm, centre, reach):
+    def _slaves(self, xm, vm, centre, reach, normal, radius):
         """Slave points for one sweep, given the set's nodal x and v, the master facets'
-        centres and the distance from them within which a slave may be behind one.
+        centres, the distance from them within which a slave may be behind one, their
+        outward normals and radii.
 
         Returns:
             (x, v, m, slave indices, own master node per slave or -1, write_back), where
@@ -324,7 +342,8 @@ class _SlaveContact:
         xm, vm = self.nodes.gather(solid.x), self.nodes.gather(solid.v)
         # behind a facet by less than its size, over it within the edge slack
         reach = radius + (1.0 + EDGE_TOL) * size
-        xs, vs, ms, slaves, own, write_back = self._slaves(xm, vm, centre, reach)
+        xs, vs, ms, slaves, own, write_back = self._slaves(xm, vm, centre, reach, normal,
+                                                           radius)
         count, impulse = push_back(xs, vs, ms, slaves, own, xm, vm, self._mass,
                                    self._simplices, self._simplex_facet, normal, size, dt,
                                    apply)
@@ -393,21 +412,18 @@ class MasterSlaveCoupling(_SlaveContact):
         self.particles = particles
         self._solver = getattr(particles, "solver", particles)
 
-    def _slaves(self, xm, vm, centre, reach):
+    def _slaves(self, xm, vm, centre, reach, normal, radius):
         ps = self._solver.ps
         n = ps.n_owned
         comm = self.solid.comm
         # the particles that may be behind a facet: within reach of its centre (a charge
         # inside a shell lies wholly inside the surface's box: only a layer is gathered)
-        grow = float(reach.max(initial=0.0))
-        lo, hi = xm.min(axis=0) - grow, xm.max(axis=0) + grow
-        boxed = np.flatnonzero(np.all((ps.x[:n] >= lo) & (ps.x[:n] <= hi), axis=1))
-        near = boxed
-        if len(boxed) and len(centre):
-            # cross_pairs' criterion r < SUPPORT (h_q + h_s) / 2 with h_s = 0 is r < reach
-            _, ind = cross_pairs(centre, 2.0 * reach / SUPPORT, ps.x[boxed],
-                                 np.zeros(len(boxed)))
-            near = boxed[np.unique(ind)]
+        # and less than its radius in front of its centre's plane (a warped facet leaves
+        # that plane by less), not the body above a large far-field facet
+        facets, points, off, ind = reach_pairs(centre, reach, ps.x[:n])
+        rows = facets[np.repeat(np.arange(len(facets)), np.diff(off))]
+        height = np.einsum("ij,ij->i", ps.x[points[ind]] - centre[rows], normal[rows])
+        near = points[np.unique(ind[height < radius[rows]])]
         dim = ps.dim
         packed = np.hstack([ps.gid[near, None].astype(np.float64), ps.x[near], ps.v[near],
                             ps.m[near, None]])
@@ -457,7 +473,7 @@ class FacetContact(_SlaveContact):
         super().__init__(solid, facet_tags, master_tags,
                          slave_nodes=solid.facet_nodes(facet_tags, slave_tags))
 
-    def _slaves(self, xm, vm, centre, reach):
+    def _slaves(self, xm, vm, centre, reach, normal, radius):
         # the slaves are nodes of the set: one array, the node itself is never its master
         index = self._slave_index
         return xm, vm, self._mass, index, index, lambda x, v: None

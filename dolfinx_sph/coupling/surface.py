@@ -8,10 +8,42 @@ import dolfinx.mesh
 from dolfinx_sph import _compat
 from dolfinx_sph.coupling import kernels
 from dolfinx_sph.coupling.subcells import is_simplex
+from dolfinx_sph.sph import SUPPORT, cross_pairs
 
 
 def _tag_list(tags):
     return [tags] if np.isscalar(tags) else list(tags)
+
+
+def reach_pairs(centre, reach, x):
+    """The points of x within each facet's reach of its centre.
+
+    Only the facets whose reach meets the points' box take part, and only the points in
+    the box of those facets' reaches: the search grid's cells follow the largest reach,
+    which the far-field facets of a graded mesh would set.
+
+    Args:
+        centre: (F, dim) facet centres.
+        reach: (F,) distances, m.
+        x: (N, dim) points.
+
+    Returns:
+        (facets, points, offsets, indices): the facets and points taken part (indices into
+        centre and x) and the CSR list over ``facets`` of indices into ``points``.
+    """
+    empty = np.zeros(0, dtype=np.int64)
+    if len(centre) == 0 or len(x) == 0:
+        return empty, empty, np.zeros(1, dtype=np.int64), empty
+    lo, hi = x.min(axis=0), x.max(axis=0)
+    facets = np.flatnonzero(np.all((centre + reach[:, None] > lo)
+                                   & (centre - reach[:, None] < hi), axis=1))
+    lo = (centre[facets] - reach[facets, None]).min(axis=0, initial=np.inf)
+    hi = (centre[facets] + reach[facets, None]).max(axis=0, initial=-np.inf)
+    points = np.flatnonzero(np.all((x > lo) & (x < hi), axis=1))
+    # cross_pairs' criterion r < SUPPORT (h_q + h_s) / 2 with h_s = 0 is r < reach
+    offsets, indices = cross_pairs(centre[facets], 2.0 * reach[facets] / SUPPORT, x[points],
+                                   np.zeros(len(points)))
+    return facets, points, offsets, indices
 
 
 class CouplingSurface:
