@@ -75,8 +75,8 @@ def _compare(dim):
     gather = [np.zeros((nq, dim)), np.zeros(nq), np.zeros((nq, dim))]
     equations.force_pass(0, dim, nq, off, ind, x, vo, m, rho, h, c, P, R, e, p,
                          x, vo, m, rho, h, c, P, R, e, p, *options, *gather, False, False)
-    buffers = half_pairs.ScatterBuffers.for_pass(None, n, dim, True, True)
-    record = equations.PairRecord(hind.shape[0], nq, True)
+    buffers = half_pairs.ScatterBuffers.for_pass(None, n, dim, True, True, True)
+    record = half_pairs.PairRecord(hind.shape[0], nq, True)
     scatter = [np.zeros((nq, dim)), np.zeros(nq), np.zeros((nq, dim))]
     half_pairs.force_pass(0, dim, nq, hoff, hind, x, vo, m, rho, h, c, P, R, e, p, *options,
                           *scatter, buffers=buffers, record=record)

@@ -8,9 +8,10 @@ pair average (``h_ij, c_ij, rho_ij, P_i + P_j, R_i + R_j``) is a commutative sum
 force i receives from j is thus exactly the negative of the force j receives from i, and
 total momentum is conserved to round-off.
 
-Query and neighbour arrays are passed separately, so the same kernels serve
-particle-particle pairs and pairs with appended *source* particles (e.g. FE virtual
-particles): the force on a source is the exact reaction of the forces it exerts.
+Query and neighbour arrays are passed separately, so the same kernels serve pairs with
+appended *source* particles (e.g. FE virtual particles; the force on a source is the
+exact reaction of the forces it exerts) and with mirror images. The particles' pairs
+among themselves run in :mod:`.half_pairs`, each pair once, with the same equations.
 
 Equations (Monaghan, "Smoothed particle hydrodynamics", Rep. Prog. Phys. 68 (2005) 1703;
 Libersky et al., J. Comput. Phys. 109 (1993) 67 for the solid form), with
@@ -207,8 +208,7 @@ def specialised(kind, dim):
                    xq, vq, mq, rhoq, hq, cq, Pq, Rq, eq, pq,
                    xn, vn, mn, rhon, hn, cn, Pn, Rn, en, pn,
                    alpha, beta, use_R, n_exp, inv_wdp, xsph_eps, alpha_u,
-                   acc, de, xsph, accumulate, as_force, pair_j, pair_F, pair_Pi,
-                   pair_count):
+                   acc, de, xsph, accumulate, as_force):
         """Momentum, conductivity and XSPH sums of the first nq query particles.
 
         The query particle's own P_i and R_i are applied once to the sums of
@@ -233,17 +233,11 @@ def specialised(kind, dim):
             xsph: (nq, dim) out: XSPH velocity correction (if xsph_eps > 0).
             accumulate: add to the outputs instead of overwriting them.
             as_force: multiply the accelerations by the query mass (force).
-            pair_j, pair_F, pair_Pi, pair_count: out, when pair_count is not empty: the
-                pairs inside the support, compacted at the start of each query's CSR slots
-                (``pair_j[offsets[i]:offsets[i] + pair_count[i]]``), with their F_ij and
-                (with the viscosity) Pi_ij, for :func:`material_pass` at the same
-                positions and velocities.
         """
         norm = kernel_norm(kind, dim)
         use_av = alpha > 0.0 or beta > 0.0
         use_xsph = xsph_eps > 0.0
         use_cond = alpha_u > 0.0
-        record = pair_count.shape[0] > 0
         for i in prange(nq):
             a0 = 0.0
             a1 = 0.0
@@ -255,7 +249,6 @@ def specialised(kind, dim):
             sr0 = 0.0
             sr1 = 0.0
             sr2 = 0.0
-            found = offsets[i]
             x0 = 0.0
             x1 = 0.0
             x2 = 0.0
@@ -271,11 +264,6 @@ def specialised(kind, dim):
                     continue
                 q = math.sqrt(r2) / hij
                 F = _gradient_factor(kind, dim, norm, q, hij)
-                slot = found
-                if record:
-                    pair_j[slot] = j
-                    pair_F[slot] = F
-                    found += 1
                 mj = mn[j]
                 mF = mj * F
                 sp0 += mF * d0
@@ -299,8 +287,6 @@ def specialised(kind, dim):
                 if use_av:
                     visc = _viscosity(alpha, beta, vd0 * d0 + vd1 * d1 + vd2 * d2, r2, hij,
                                       cq[i], cn[j], rhoq[i], rhon[j])
-                    if record:
-                        pair_Pi[slot] = visc
                     t0 -= visc * d0
                     t1 -= visc * d1
                     t2 -= visc * d2
@@ -317,8 +303,6 @@ def specialised(kind, dim):
                     x0 -= w * vd0
                     x1 -= w * vd1
                     x2 -= w * vd2
-            if record:
-                pair_count[i] = found - offsets[i]
             # the query's own P_i (and R_i) on the summed m_j F x_ij
             p0, p1, p2 = _matvec(dim, Pq, i, sp0, sp1, sp2)
             a0 += p0
@@ -357,8 +341,7 @@ def specialised(kind, dim):
                       xq, vq, hq, voq, rhoq, cq, Pq, Rq, pq,
                       xn, vn, mn, rhon, hn, von, cn,
                       do_work, full_L, alpha, beta, use_R, n_exp, inv_wdp,
-                      work, work_dev, L, drho, accumulate, volume_rate, pair_j, pair_F,
-                      pair_Pi, pair_count):
+                      work, work_dev, L, drho, accumulate, volume_rate):
         """Pair work of the last force pass and the kinematic rates, at its positions.
 
         The positions ``x`` are those of the force pass; ``vo`` are its velocities
@@ -392,14 +375,9 @@ def specialised(kind, dim):
             accumulate: add to the outputs instead of overwriting them.
             volume_rate: the density rate weighted by the neighbours' volumes and scaled by
                 rho_i (a rate the particle's own density bounds, for large density ratios).
-            pair_j, pair_F, pair_Pi, pair_count: the pairs inside the support, their F_ij
-                and Pi_ij as recorded by :func:`force_pass` over the same list, positions
-                and velocities ``vo`` (then ``indices`` is not read), or pair_count empty
-                to evaluate the list.
         """
         norm = kernel_norm(kind, dim)
         use_av = alpha > 0.0 or beta > 0.0
-        recorded = pair_count.shape[0] > 0
         for i in prange(nq):
             # T = sum_j m_j F (vbar_j - vbar_i) (x) x_ij, U the same weighted by f^n,
             # G = sum_j (m_j/rho_j) F (v_j - v_i) (x) x_ij
@@ -408,22 +386,17 @@ def specialised(kind, dim):
             g00 = g01 = g02 = g10 = g11 = g12 = g20 = g21 = g22 = 0.0
             wv = 0.0
             dr = 0.0
-            stop = offsets[i] + pair_count[i] if recorded else offsets[i + 1]
-            for k in range(offsets[i], stop):
-                j = pair_j[k] if recorded else indices[k]
+            for k in range(offsets[i], offsets[i + 1]):
+                j = indices[k]
                 d0 = xq[i, 0] - xn[j, 0]
                 d1 = xq[i, 1] - xn[j, 1] if dim >= 2 else 0.0
                 d2 = xq[i, 2] - xn[j, 2] if dim == 3 else 0.0
                 r2 = d0 * d0 + d1 * d1 + d2 * d2
                 hij = 0.5 * (hq[i] + hn[j])
-                if recorded:
-                    F = pair_F[k]
-                    q = math.sqrt(r2) / hij if use_R else 0.0
-                else:
-                    if r2 >= _SUPPORT2 * hij * hij:
-                        continue
-                    q = math.sqrt(r2) / hij
-                    F = _gradient_factor(kind, dim, norm, q, hij)
+                if r2 >= _SUPPORT2 * hij * hij:
+                    continue
+                q = math.sqrt(r2) / hij
+                F = _gradient_factor(kind, dim, norm, q, hij)
                 mF = mn[j] * F
                 u0 = vn[j, 0] - vq[i, 0]
                 u1 = vn[j, 1] - vq[i, 1] if dim >= 2 else 0.0
@@ -469,9 +442,8 @@ def specialised(kind, dim):
                         U21 += fn * w2 * d1
                         U22 += fn * w2 * d2
                     if use_av:
-                        visc = pair_Pi[k] if recorded else _viscosity(
-                            alpha, beta, o0 * d0 + o1 * d1 + o2 * d2, r2, hij, cq[i], cn[j],
-                            rhoq[i], rhon[j])
+                        visc = _viscosity(alpha, beta, o0 * d0 + o1 * d1 + o2 * d2, r2, hij,
+                                          cq[i], cn[j], rhoq[i], rhon[j])
                         wv -= 0.5 * visc * mF * (w0 * d0 + w1 * d1 + w2 * d2)
             if not accumulate:
                 drho[i] = 0.0
@@ -535,51 +507,14 @@ def specialised(kind, dim):
     return force_pass, material_pass, density_sum
 
 
-class PairRecord:
-    """The pairs inside the support of one CSR list with their F_ij and Pi_ij, recorded
-    by the force pass so that the material pass at the same positions skips the skin, the
-    kernel and the viscosity.
-
-    Args:
-        n_slots: length of the list's ``indices``.
-        n_query: number of query particles of the list.
-        viscous: keep Pi_ij (the artificial viscosity is on).
-    """
-
-    def __init__(self, n_slots, n_query, viscous):
-        self.j = np.empty(n_slots, dtype=np.int64)
-        self.F = np.empty(n_slots)
-        self.Pi = np.empty(n_slots if viscous else 0)
-        self.count = np.zeros(n_query, dtype=np.int64)
-
-    def fits(self, n_slots, n_query, viscous):
-        """True when the arrays serve a list of n_slots entries over n_query particles."""
-        return (self.j.shape[0] == n_slots and self.count.shape[0] == n_query
-                and (self.Pi.shape[0] == n_slots) == viscous)
-
-    def arrays(self):
-        return self.j, self.F, self.Pi, self.count
+def force_pass(kind, dim, *args):
+    """Momentum, conductivity and XSPH sums; see ``specialised(kind, dim)[0]``."""
+    specialised(kind, dim)[0](*args)
 
 
-#: Arguments of the passes that neither record nor read pairs.
-_NO_RECORD = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0),
-              np.zeros(0, dtype=np.int64))
-
-
-def force_pass(kind, dim, *args, record=None):
-    """Momentum, conductivity and XSPH sums; see ``specialised(kind, dim)[0]``.
-
-    ``record``: a :class:`PairRecord` to fill with the list's pairs inside the support.
-    """
-    specialised(kind, dim)[0](*args, *(_NO_RECORD if record is None else record.arrays()))
-
-
-def material_pass(kind, dim, *args, record=None):
-    """Pair work and kinematic rates; see ``specialised(kind, dim)[1]``.
-
-    ``record``: the :class:`PairRecord` of the force pass over the same list and positions.
-    """
-    specialised(kind, dim)[1](*args, *(_NO_RECORD if record is None else record.arrays()))
+def material_pass(kind, dim, *args):
+    """Pair work and kinematic rates; see ``specialised(kind, dim)[1]``."""
+    specialised(kind, dim)[1](*args)
 
 
 def density_sum(kind, dim, *args):

@@ -26,8 +26,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from .equations import (_NO_RECORD, _SUPPORT2, _gradient_factor, _matvec, _stress_factor,
-                        _viscosity)
+from .equations import _SUPPORT2, _gradient_factor, _matvec, _stress_factor, _viscosity
 from .kernels import kernel_norm, shape
 
 
@@ -73,9 +72,40 @@ def chunk_bounds(offsets, n_chunks):
     """Query boundaries of n_chunks contiguous chunks with about equal pair counts."""
     n_query = offsets.shape[0] - 1
     targets = np.linspace(0.0, float(offsets[-1]), n_chunks + 1)
-    bounds = np.searchsorted(offsets, targets).astype(np.int64)
-    bounds[0], bounds[-1] = 0, n_query
-    return np.maximum.accumulate(np.minimum(bounds, n_query))
+    bounds = np.minimum(np.searchsorted(offsets, targets), n_query).astype(np.int64)
+    bounds[-1] = n_query
+    return bounds
+
+
+class PairRecord:
+    """The pairs inside the support of one CSR list with their F_ij and Pi_ij, recorded
+    by :func:`force_pass` over a half list so that :func:`material_pass` at the same positions skips the skin, the
+    kernel and the viscosity.
+
+    Args:
+        n_slots: length of the list's ``indices``.
+        n_query: number of query particles of the list.
+        viscous: keep Pi_ij (the artificial viscosity is on).
+    """
+
+    def __init__(self, n_slots, n_query, viscous):
+        self.j = np.empty(n_slots, dtype=np.int64)
+        self.F = np.empty(n_slots)
+        self.Pi = np.empty(n_slots if viscous else 0)
+        self.count = np.zeros(n_query, dtype=np.int64)
+
+    def fits(self, n_slots, n_query, viscous):
+        """True when the arrays serve a list of n_slots entries over n_query particles."""
+        return (self.j.shape[0] == n_slots and self.count.shape[0] == n_query
+                and (self.Pi.shape[0] == n_slots) == viscous)
+
+    def arrays(self):
+        return self.j, self.F, self.Pi, self.count
+
+
+#: Record arguments of a material pass that evaluates its list (no record to read).
+_NO_RECORD = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0),
+              np.zeros(0, dtype=np.int64))
 
 
 class ScatterBuffers:
@@ -85,22 +115,23 @@ class ScatterBuffers:
         n_chunks: number of chunks (threads).
         n_total: particles, owned and ghost.
         dim: dimension.
-        conduction, xsph: allocate the rows of the conductivity and XSPH sums.
+        conduction, xsph, strength: allocate the rows of the conductivity and XSPH sums
+            and of the velocity gradient.
     """
 
-    def __init__(self, n_chunks, n_total, dim, conduction, xsph):
-        self.key = (n_chunks, n_total, dim, conduction, xsph)
+    def __init__(self, n_chunks, n_total, dim, conduction, xsph, strength):
+        self.key = (n_chunks, n_total, dim, conduction, xsph, strength)
         self.force = np.empty((n_chunks, n_total, dim))
         self.heat = np.empty((n_chunks, n_total if conduction else 0))
         self.xsph = np.empty((n_chunks, n_total if xsph else 0, dim))
         # drho, work, deviatoric work
         self.scalars = np.empty((n_chunks, n_total, 3))
-        self.grad = np.empty((n_chunks, n_total, dim, dim))
+        self.grad = np.empty((n_chunks, n_total if strength else 0, dim, dim))
 
     @staticmethod
-    def for_pass(buffers, n_total, dim, conduction, xsph):
+    def for_pass(buffers, n_total, dim, conduction, xsph, strength):
         """``buffers`` if they fit the current thread count and particles, else new ones."""
-        key = (numba.get_num_threads(), n_total, dim, conduction, xsph)
+        key = (numba.get_num_threads(), n_total, dim, conduction, xsph, strength)
         if buffers is not None and buffers.key == key:
             return buffers
         return ScatterBuffers(*key)
@@ -129,7 +160,6 @@ def specialised(kind, dim):
         use_av = alpha > 0.0 or beta > 0.0
         use_xsph = xsph_eps > 0.0
         use_cond = alpha_u > 0.0
-        record = pair_count.shape[0] > 0
         n_chunks = bounds.shape[0] - 1
         n_total = x.shape[0]
         for t in prange(n_chunks):
@@ -172,10 +202,9 @@ def specialised(kind, dim):
                     q = math.sqrt(r2) / hij
                     F = _gradient_factor(kind, dim, norm, q, hij)
                     slot = found
-                    if record:
-                        pair_j[slot] = j
-                        pair_F[slot] = F
-                        found += 1
+                    pair_j[slot] = j
+                    pair_F[slot] = F
+                    found += 1
                     # (P_i + P_j) . x_ij
                     t0, t1, t2 = _matvec(dim, P, i, d0, d1, d2)
                     u0, u1, u2 = _matvec(dim, P, j, d0, d1, d2)
@@ -195,8 +224,7 @@ def specialised(kind, dim):
                     if use_av:
                         visc = _viscosity(alpha, beta, vd0 * d0 + vd1 * d1 + vd2 * d2, r2,
                                           hij, ci, c[j], rhoi, rho[j])
-                        if record:
-                            pair_Pi[slot] = visc
+                        pair_Pi[slot] = visc
                         t0 -= visc * d0
                         t1 -= visc * d1
                         t2 -= visc * d2
@@ -230,8 +258,7 @@ def specialised(kind, dim):
                         if dim == 3:
                             s2 -= mj * w * vd2
                             xs_buf[t, j, 2] += mi * w * vd2
-                if record:
-                    pair_count[i] = found - offsets[i]
+                pair_count[i] = found - offsets[i]
                 f_buf[t, i, 0] += f0
                 if dim >= 2:
                     f_buf[t, i, 1] += f1
@@ -443,19 +470,19 @@ def specialised(kind, dim):
 
 
 def force_pass(kind, dim, nq, offsets, indices, x, v, m, rho, h, c, P, R, e, p, alpha, beta,
-               use_R, n_exp, inv_wdp, xsph_eps, alpha_u, acc, de, xsph, *, buffers,
-               record=None):
+               use_R, n_exp, inv_wdp, xsph_eps, alpha_u, acc, de, xsph, *, buffers, record):
     """Momentum, conductivity and XSPH over a half list; see ``specialised(kind, dim)[0]``.
 
     Args:
         buffers: the :class:`ScatterBuffers` of this pass (:meth:`ScatterBuffers.for_pass`).
-        record: a :class:`.equations.PairRecord` over the half list to fill, or None.
+        record: a :class:`PairRecord` over the half list to fill (the material pass at
+            the same positions reads it).
     """
     bounds = chunk_bounds(offsets, buffers.key[0])
     specialised(kind, dim)[0](
         nq, offsets, indices, bounds, x, v, m, rho, h, c, P, R, e, p, alpha, beta, use_R,
         n_exp, inv_wdp, xsph_eps, alpha_u, acc, de, xsph, buffers.force, buffers.heat,
-        buffers.xsph, *(_NO_RECORD if record is None else record.arrays()))
+        buffers.xsph, *record.arrays())
 
 
 def material_pass(kind, dim, nq, offsets, indices, x, v, vo, m, rho, h, c, P, R, p, do_work,
@@ -465,7 +492,7 @@ def material_pass(kind, dim, nq, offsets, indices, x, v, vo, m, rho, h, c, P, R,
 
     Args:
         buffers: the :class:`ScatterBuffers` of this pass.
-        record: the :class:`.equations.PairRecord` of :func:`force_pass` over the same
+        record: the :class:`PairRecord` of :func:`force_pass` over the same
             half list and positions, or None to evaluate the list.
     """
     bounds = chunk_bounds(offsets, buffers.key[0])

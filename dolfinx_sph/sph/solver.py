@@ -27,8 +27,8 @@ from numba import njit, prange
 from ..materials import eos_update, update_points
 from ..materials.layout import KIND_STRENGTH, P_G, P_RHO0, STRENGTH_NONE
 from . import half_pairs
-from .equations import (PairRecord, artificial_stress, density_sum, force_pass,
-                        gradient_sums, material_pass, stress_over_rho2, summation_density)
+from .equations import (artificial_stress, density_sum, force_pass, gradient_sums,
+                        material_pass, stress_over_rho2, summation_density)
 from .kernels import SUPPORT, kernel_code, shape
 from .neighbours import (VerletList, cell_sort_order, cross_pairs, neighbour_pairs,
                          transpose_csr)
@@ -444,7 +444,7 @@ class SPHSolver:
         viscous = self.alpha > 0.0 or self.beta > 0.0
         if self._pairs is None or not self._pairs.fits(nb.half_indices.shape[0], ps.n_owned,
                                                        viscous):
-            self._pairs = PairRecord(nb.half_indices.shape[0], ps.n_owned, viscous)
+            self._pairs = half_pairs.PairRecord(nb.half_indices.shape[0], ps.n_owned, viscous)
         half_pairs.force_pass(
             self.kernel, dim, ps.n_owned, nb.half_offsets, nb.half_indices,
             ps.x, ps.v, ps.m, ps.rho, ps.h, ps.c, self._P, self._R, ps.e, ps.p,
@@ -718,7 +718,8 @@ class SPHSolver:
 
     def _scatter_buffers(self):
         self._scatter = half_pairs.ScatterBuffers.for_pass(
-            self._scatter, self.ps.n, self.ps.dim, self.alpha_u > 0.0, self.xsph > 0.0)
+            self._scatter, self.ps.n, self.ps.dim, self.alpha_u > 0.0, self.xsph > 0.0,
+            self.has_strength)
         return self._scatter
 
     def _material_pass(self, inv_wdp):
