@@ -61,9 +61,11 @@ BAR_RHO, BAR_E, BAR_NU = 2700.0, 70.0e9, 0.33
 BAR_LENGTH, BAR_SPEED = 0.1, 10.0
 #: HMX proxy column of the programmed-burn slab, m (tests/test_detonation.py).
 SLAB_LENGTH = 0.02
-#: Methods of the Hertz impact and their labels in the report.
-HERTZ_LABELS = {"matching": "matching", "plain-hybrid": "plain hybrid",
-                "master-slave": "master-slave", "fe-penalty": "FE only (penalty contact)"}
+#: The Hertz impact's runs: label in the report -> (hertz_impact's method, coupling options).
+HERTZ_RUNS = {"matching": ("matching", {}),
+              "matching, particles' stress": ("matching", {"virtual_stress": "particles"}),
+              "plain hybrid": ("plain-hybrid", {}), "master-slave": ("master-slave", {}),
+              "FE only (penalty contact)": ("fe-penalty", {})}
 #: Relative difference under which two methods' figures count as equal.
 EQUAL_WITHIN = 0.10
 
@@ -550,15 +552,16 @@ def coupling_share(timings):
 def case_hertz(resolutions):
     """Every method of ``coupling.problems.hertz_impact`` at each resolution (particles,
     or FE ball cells, across the diameter; the FE ball needs a multiple of 4)."""
-    for method in HERTZ_LABELS:  # the numba compilations, untimed
-        hertz_impact(method, 4 * max(1, resolutions[0] // 4), run=0.1)
+    for method, options in HERTZ_RUNS.values():  # the numba compilations, untimed
+        hertz_impact(method, 4 * max(1, resolutions[0] // 4), run=0.1,
+                     coupling_options=options)
     rows = []
     for n in resolutions:
-        for method, label in HERTZ_LABELS.items():
+        for label, (method, options) in HERTZ_RUNS.items():
             if method == "fe-penalty" and n % 4:
                 continue
-            r = hertz_impact(method, n, **({} if method == "fe-penalty"
-                                           else {"ratio": HERTZ_BLOCK_RATIO}))
+            r = hertz_impact(method, n, coupling_options=options,
+                             **({} if method == "fe-penalty" else {"ratio": HERTZ_BLOCK_RATIO}))
             rows.append({"method": label, "resolution": n,
                          **{k: v for k, v in r.items()
                             if k not in ("method", "n", "history", "timings")},

@@ -358,6 +358,7 @@ def main(argv=None):
         C = hmx.rho0 * np.pi * RADIUS ** 2
         v_gurney = GURNEY_HMX / np.sqrt(M / C + 0.5)
     energy = sim.energy()
+    outward = float(np.sum(solid.mass * radial_velocity(solid.x, solid.v)))
     figures = {
         "v_mid": float(h["v_mid"][-1]), "v_quarter": float(h["v_quarter"][-1]),
         "x_mid": float(h["x_mid"][-1]), "x_quarter": float(h["x_quarter"][-1]),
@@ -365,9 +366,9 @@ def main(argv=None):
         "t_collision_expected": 0.5 * LENGTH / hmx.eos.D_cj,
         "crossings": crossed, "inside_cells_max": inside, "guard": guard is not None,
         "pushed_back_max": pushed, "pushed_back_steps": pushed_steps,
-        # what the guard gave the walls, against the outward momentum they have
-        "guard_impulse_share": guard_impulse / float(np.sum(
-            solid.mass * radial_velocity(solid.x, solid.v))),
+        # what the guard gave the walls, against the outward momentum they have (none
+        # yet in a run stopped before the shell moves: no share to give)
+        "guard_impulse_share": guard_impulse / outward if outward > 0.0 else float("nan"),
         "vented": int(vented.sum()),
         "energy_error": energy["total"] / energy0["total"] - 1.0,
         "wall_time": wall_time, "steps": sim.step_count, "particles": ps.n_owned,

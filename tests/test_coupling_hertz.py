@@ -51,6 +51,24 @@ def test_matching_degree_ball_on_block(record_property):
     assert np.isfinite(r["history"][1]).all()
 
 
+def test_matching_degree_with_the_particles_stress_gives_the_pair_work_back(
+        record_property):
+    """virtual_stress="particles": the virtual particles carry the touching particles'
+    stress. Measured (n = 12): t_c 0.5 % long, F_max 4.5 % low, restitution 0.93, no
+    particle inside a cell, and what the virtual pairs leave in the block's cells at the
+    end is -0.9 % of the impact energy; with the cells' stress (the test above) it is
+    14 % (docs/coupling.md, "Hertz impact")."""
+    r = hertz_impact("matching", N_PARTICLES,
+                     coupling_options={"virtual_stress": "particles"})
+    r["method"] = "matching_particles_stress"
+    _check(r, record_property)
+    record_property("matching_particles_stress_interface_heat", r["interface_heat"])
+    assert r["penetrations"] == 0
+    assert abs(r["interface_heat"]) < 0.03
+    assert r["restitution"] > 0.9
+    assert r["t_c_error"] < 0.03 and r["F_max_error"] < 0.08
+
+
 def test_master_slave_ball_on_block(record_property):
     """Measured (n = 12): t_c 1.6 % long, F_max 3.1 % low, restitution 0.94."""
     r = hertz_impact("master-slave", N_PARTICLES)
@@ -71,3 +89,5 @@ def test_bad_input():
         hertz_impact("matching", 0)
     with pytest.raises(ValueError, match="multiple of 4"):
         hertz_impact("fe-penalty", 10)
+    with pytest.raises(ValueError, match="coupling_options"):
+        hertz_impact("master-slave", 8, coupling_options={"virtual_stress": "particles"})

@@ -132,7 +132,7 @@ def test_hertz_every_method_and_the_matching_bound(quick_report):
     11 %, tests/test_coupling_hertz.py) with no particle inside a cell."""
     _, figures = quick_report
     rows = _rows(figures, "hertz")
-    assert {"matching", "plain hybrid", "master-slave",
+    assert {"matching", "matching, particles' stress", "plain hybrid", "master-slave",
             "FE only (penalty contact)"} <= {r["method"] for r in rows}
     for r in rows:
         assert 0.0 < r["t_c_us"] < 60.0
@@ -157,6 +157,6 @@ def test_coupling_accuracy_quick(tmp_path):
         by = {r["method"]: float(r["reflected"]) for r in rows if r["resolution"] == ramp}
         assert by["matching"] < by["plain hybrid"]
     hertz = summary["coupling_hertz"]
-    assert set(hertz) == {"matching", "plain hybrid", "master-slave",
-                          "FE only (penalty contact)"}
+    assert set(hertz) == {"matching", "matching, particles' stress", "plain hybrid",
+                          "master-slave", "FE only (penalty contact)"}
     assert all(math.isfinite(m["t_c_error"]) for m in hertz.values())

@@ -6,6 +6,7 @@ import numpy as np
 from numba import njit
 
 from dolfinx_sph.fe.kernels import determinant
+from dolfinx_sph.sph.kernels import kernel_value
 
 # Edges of a facet whose longest one is the facet size L_n, as local vertex pairs:
 # 2-D facet (segment); 3-D triangle; 3-D quadrilateral face in DOLFINx's tensor order.
@@ -388,3 +389,22 @@ def nearest_centre(points, centre, out):
             if r2 < best_r2:
                 best, best_r2 = f, r2
         out[i] = best
+
+
+@njit(cache=True)
+def kernel_weighted_sums(kind, offsets, indices, xq, hq, xn, hn, values, out):
+    """Shepard sums at query points: out[i, 0] += sum_j W_ij and out[i, 1:] += sum_j W_ij
+    values[j] over the listed neighbours j of each query point i (h_ij the mean of the two
+    smoothing lengths, as in the pair sums)."""
+    dim = xq.shape[1]
+    for i in range(xq.shape[0]):
+        for k in range(offsets[i], offsets[i + 1]):
+            j = indices[k]
+            r2 = 0.0
+            for d in range(dim):
+                t = xq[i, d] - xn[j, d]
+                r2 += t * t
+            w = kernel_value(kind, dim, math.sqrt(r2), 0.5 * (hq[i] + hn[j]))
+            out[i, 0] += w
+            for c in range(values.shape[1]):
+                out[i, c + 1] += w * values[j, c]

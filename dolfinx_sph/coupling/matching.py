@@ -12,7 +12,6 @@ to it, summed, and go to the nodes (the solid's reverse scatter adds the ghost-n
 """
 
 import logging
-import math
 
 import numpy as np
 from mpi4py import MPI
@@ -44,6 +43,10 @@ TRANSFERS = ("surface", "volume")
 #: The density a virtual particle carries: its cell's, or that of the real particles
 #: around it (mass = that density x the sub-cell volume).
 VIRTUAL_DENSITIES = ("cell", "particles")
+#: The stress a virtual particle carries: its cell's (the published method, default), or
+#: the kernel-weighted mean of the real particles' around it (docs/coupling.md, "Hertz
+#: impact").
+VIRTUAL_STRESSES = ("cell", "particles")
 #: The fields of a virtual particle that travel to other ranks.
 _SOURCE_FIELDS = ("x", "v", "m", "rho", "h", "c", "p", "S")
 
@@ -92,9 +95,18 @@ class MatchingDegreeCoupling:
             but the force is spread over a kernel depth of the FE: reflections of 5-15 %,
             docs/coupling.md).
         virtual_density: "cell" (default): a virtual particle carries its cell's density
-            and mass; "particles": the mean density of the real particles around it, with
-            mass = that density x its sub-cell volume (needed when the particles are much
-            lighter than the solid: gases, detonation products).
+            and mass; "particles": the kernel-weighted mean density of the real particles
+            around it, with mass = that density x its sub-cell volume (needed when the
+            particles are much lighter than the solid: gases, detonation products).
+        virtual_stress: "cell" (default): a virtual particle carries its cell's stress
+            (the published method); "particles": the kernel-weighted mean stress of the
+            real particles around it, plus its cell's bulk viscosity. For elastic contact
+            of curved bodies (Hertz): a cell's one stress is the mean over its depth, under
+            a contact patch a few cells wide a fraction of the contact pressure, and the
+            touching particles then sink into the virtual layer and the pairs' work on the
+            virtual side is not given back. It costs a flat pulse through a touching
+            contact 1.5 % more reflection, and the 500 m/s seed impact a rougher first
+            contact (docs/coupling.md, "Hertz impact").
 
     Raises:
         ValueError: on bad options or tags, or when particles start inside FE cells.
@@ -111,13 +123,18 @@ class MatchingDegreeCoupling:
 
     def __init__(self, solid, particles, facet_tags, tags, *, k=1.5, beta=1.0, mode="tied",
                  friction=0.0, count_penetrations=False, transfer=None,
-                 virtual_density="cell"):
+                 virtual_density="cell", virtual_stress="cell"):
         _check_options(k, beta, mode, friction)
         if virtual_density not in VIRTUAL_DENSITIES:
             raise ValueError(f"virtual_density = {virtual_density!r} is not one of "
                              f"{VIRTUAL_DENSITIES}: pass 'cell' (default) or 'particles' "
                              "(for gases or detonation products against a dense solid)")
+        if virtual_stress not in VIRTUAL_STRESSES:
+            raise ValueError(f"virtual_stress = {virtual_stress!r} is not one of "
+                             f"{VIRTUAL_STRESSES}: pass 'cell' (default) or 'particles' "
+                             "(elastic contact of curved bodies)")
         self.virtual_density = virtual_density
+        self.virtual_stress = virtual_stress
         # with the particles' density the virtual volumes m / rho are not the cells' (a gas
         # against steel: rho_steel / rho_gas times larger), so their kernel sums say
         # nothing about the interface's consistency: the factor would only weaken it
@@ -232,38 +249,67 @@ class MatchingDegreeCoupling:
         """
         sources = self._make_owned()
         if not self._parallel:
-            return self._particle_density(sources)
+            return self._particle_state(sources)
         # the facet degrees are the same on every rank: so is whether any facet is active
         self._route = self._received = None
         if not len(self._active):
             return None
         self._received, self._route = self._send(sources)
-        return self._particle_density(self._received)
+        return self._particle_state(self._received)
 
-    def _particle_density(self, sources):
-        """With ``virtual_density="particles"``: each virtual particle takes the mean
-        density of the real particles within its support, and mass = that density x its
-        sub-cell volume (in place, so that the moved copy of the step carries the same).
+    def _particle_state(self, copies):
+        """The virtual particles' density (``virtual_density="particles"``) and stress
+        (``virtual_stress="particles"``) from the real particles around them, in place.
 
-        The SPH sums weight a neighbour by its mass (continuity sum m_j v_ij . grad W,
-        momentum m_j (P_i + P_j)): at a cell density 4 to 80 times the particles' (steel
-        against detonation products or a gas) the first particle layer feels the wall
-        that much too strongly and blows apart. This is the usual treatment of boundary
-        particles of another density (Adami, Hu & Adams, J. Comput. Phys. 231 (2012)
-        7057); the pair forces stay antisymmetric, so momentum stays exact.
+        Each takes the kernel-weighted (Shepard) mean of the owned real particles within
+        its support, and with the density its mass = that density x its sub-cell volume;
+        one without real neighbours keeps its cell's. This is the wall treatment of
+        Adami, Hu & Adams (J. Comput. Phys. 231 (2012) 7057). The pair forces stay
+        antisymmetric, so momentum stays exact.
+
+        - Density: the SPH sums weight a neighbour by its mass (continuity
+          m_j v_ij . grad W, momentum m_j (P_i + P_j)). At a cell density 4 to 80 times
+          the particles' (steel against detonation products or a gas) the first
+          particle layer feels the wall that much too strongly and blows apart.
+        - Stress: see the class's ``virtual_stress``.
+
+        Under MPI each rank sums over its owned particles for the copies it received. The
+        owner adds the copies' sums (each real particle counted once: independent of the
+        partition), takes the mean and sends it to the copies (collective).
+
+        Args:
+            copies: this step's Sources (serial: this rank's own; MPI: the received copies).
+
+        Returns:
+            copies, updated.
         """
-        if self.virtual_density == "cell" or sources is None or not len(sources):
-            return sources
+        density = self.virtual_density == "particles"
+        stress = self.virtual_stress == "particles"
+        if not (density or stress) or copies is None:
+            return copies
         ps = self._solver.ps
         no = ps.n_owned
-        off, ind = cross_pairs(sources.x, sources.h, ps.x[:no], ps.h[:no])
-        rows = np.repeat(np.arange(len(sources)), np.diff(off))
-        count = np.bincount(rows, minlength=len(sources))
-        total = np.bincount(rows, weights=ps.rho[:no][ind], minlength=len(sources))
-        rho = np.where(count > 0, total / np.maximum(count, 1), sources.rho)
-        sources.m *= rho / sources.rho
-        sources.rho[:] = rho
-        return sources
+        columns = ([ps.rho[:no, None]] if density else []) + (
+            [ps.p[:no, None], ps.S[:no].reshape(no, 9)] if stress else [])
+        values = np.ascontiguousarray(np.concatenate(columns, axis=1))
+        sums = np.zeros((len(copies), 1 + values.shape[1]))
+        if len(copies):
+            off, ind = cross_pairs(copies.x, copies.h, ps.x[:no], ps.h[:no])
+            kernels.kernel_weighted_sums(self._solver.kernel, off, ind, copies.x, copies.h,
+                                         ps.x, ps.h, values, sums)
+        if not self._parallel:
+            _take_mean(copies, sums, density, stress, self.solid.q[self._vp_cell])
+            return copies
+        sums = return_to_owner(self._route, {"sums": sums})["sums"]
+        own = self._sources
+        if own is not None:
+            _take_mean(own, sums, density, stress, self.solid.q[self._vp_cell])
+        names = (["m", "rho"] if density else []) + (["p", "S"] if stress else [])
+        fields = {name: (getattr(own, name) if own is not None else
+                         np.zeros((0,) + getattr(copies, name).shape[1:])) for name in names}
+        for name, value in forward(self._route, fields, names).items():
+            getattr(copies, name)[:] = value
+        return copies
 
     def _make_owned(self):
         """The virtual particles of this rank's cells (serial: all of them)."""
@@ -619,6 +665,24 @@ def _pulled_out(x, force, solid, coupling):
     kernels.nearest_centre(np.ascontiguousarray(where), centre, nearest)
     pulled = np.einsum("cd,cd->c", net, normal[nearest]) > 0.0
     return pulled[vp_cell]
+
+
+def _take_mean(sources, sums, density, stress, q):
+    """Set the sources' density (and mass) and stress to the Shepard means of
+    :meth:`MatchingDegreeCoupling._particle_state`'s sums (rows without neighbours keep
+    theirs). q: the bulk viscosity of each source's cell, kept in its pressure: it damps
+    the cell's own compression, which the particles' stress does not see (without it a
+    6 km/s impact crushed the first cells, benchmarks/stability.py)."""
+    has = sums[:, 0] > 0.0
+    mean = sums[has, 1:] / sums[has, :1]
+    if density:
+        rho = mean[:, 0]
+        sources.m[has] *= rho / sources.rho[has]
+        sources.rho[has] = rho
+        mean = mean[:, 1:]
+    if stress:
+        sources.p[has] = mean[:, 0] + q[has]
+        sources.S[has] = mean[:, 1:].reshape(-1, 3, 3)
 
 
 def count_inside(solid, ps, simplices):

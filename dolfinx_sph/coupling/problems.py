@@ -106,7 +106,7 @@ def _pulse(t, ramp, hold):
 def transmission_bar(ratio, *, side="fe", coupling="matching", dx=1.0e-3, speed=1.0,
                      k=1.5, beta=1.0, eta=1.3, reference=None, dt=None, width=8,
                      ramp=RAMP, hold=HOLD, transfer=None, mode="tied", wave="p",
-                     band=None, viscosity=None, comm=MPI.COMM_WORLD):
+                     band=None, viscosity=None, virtual_stress="cell", comm=MPI.COMM_WORLD):
     """Run the bar and measure the interface reflection and transmission.
 
     Args:
@@ -132,6 +132,7 @@ def transmission_bar(ratio, *, side="fe", coupling="matching", dx=1.0e-3, speed=
         transfer: the coupling's transfer option (None: its default).
         mode: the coupling's mode, "tied" or "contact" (a tensile pulse then opens the
             interface and comes back from it as from a free end).
+        virtual_stress: the coupling's virtual_stress option.
         wave: "p", a longitudinal pulse (v_x, sigma_xx), or "s", a shear pulse (v_y,
             sigma_xy) at c_s = sqrt(G / rho). The FE half's lateral faces are then rollers
             (v_x = 0: the exact wave's); the particles' free lateral faces cannot carry
@@ -215,7 +216,7 @@ def transmission_bar(ratio, *, side="fe", coupling="matching", dx=1.0e-3, speed=
     elif use_fe and use_sph:
         kind = {"matching": MatchingDegreeCoupling, "hybrid": PlainHybridCoupling}[coupling]
         couplings.append(kind(solid, sph, tags, face, k=k, beta=beta, transfer=transfer,
-                              mode=mode))
+                              mode=mode, virtual_stress=virtual_stress))
     sim = Simulation(solid=solid, particles=sph, couplings=couplings)
     if dt is not None:
         stable = sim.stable_time_step
@@ -315,7 +316,7 @@ def transmission(ratio, *, side="fe", **options):
     """
     result = transmission_bar(ratio, side=side, **options)
     options = {key: value for key, value in options.items()
-               if key not in ("coupling", "transfer", "k", "beta", "mode")}
+               if key not in ("coupling", "transfer", "k", "beta", "mode", "virtual_stress")}
     reference = transmission_bar(ratio, side=side, coupling=side, dt=result["dt"], **options)
     result["reflected"], _ = result["measure"](reference)
     result["reference_dt"] = reference["dt"]
@@ -459,7 +460,7 @@ def _hertz_fe_ball(n, radius, speed, gap, comm):
 
 
 def hertz_impact(method, n, *, speed=HERTZ_SPEED, radius=HERTZ_RADIUS, ratio=1.0,
-                 run=HERTZ_RUN, comm=MPI.COMM_WORLD, distributed=None):
+                 run=HERTZ_RUN, comm=MPI.COMM_WORLD, distributed=None, coupling_options=None):
     """An elastic aluminium ball (``materials.elastic_aluminium``, no plasticity) dropped
     at ``speed`` on a block of the same material (HERTZ_BLOCK radii wide and thick, bottom
     fixed: the half-space), 3-D, measured against Hertz (:func:`hertz_reference`).
@@ -485,25 +486,32 @@ def hertz_impact(method, n, *, speed=HERTZ_SPEED, radius=HERTZ_RADIUS, ratio=1.0
         run: run length over t_c(Hertz).
         comm: communicator (on several ranks the particles are a DistributedSPH).
         distributed: see :func:`particle_solver`.
+        coupling_options: keyword options of the matching or plain hybrid coupling (e.g.
+            ``{"virtual_stress": "particles"}``).
 
     Returns:
         dict: t_c_us, F_max_N and their errors against Hertz, restitution, mass_error (the
         ball's mass against the sphere's), energy_error (largest drift of the total energy
-        over the impact kinetic energy), penetrations (most particles inside FE cells, or
+        over the impact kinetic energy), interface_heat (the pair work the virtual
+        particles gave the block's cells, over the impact kinetic energy; 0 for the other
+        methods), penetrations (most particles inside FE cells, or
         ball nodes behind the block face, at any step), wall_time (time loop, probes
         excluded), steps, timings (Simulation.timings: fe, sph, coupling seconds),
         particles, cells, dx (particle spacing or ball cell size, m) and the history (t,
         ball momentum).
 
     Raises:
-        ValueError: an unknown method, n below 2, or n not a multiple of 4 for
-            "fe-penalty".
+        ValueError: an unknown method, n below 2, n not a multiple of 4 for
+            "fe-penalty", or coupling_options for a method without virtual particles.
     """
     if method not in HERTZ_METHODS:
         raise ValueError(f"hertz_impact: method = {method!r} is not one of {HERTZ_METHODS}")
     if n < 2:
         raise ValueError(f"hertz_impact: n = {n} particles (cells) across the ball; use at "
                          "least 2 (the tests use 12, the report 4 to 20)")
+    if coupling_options and method not in ("matching", "plain-hybrid"):
+        raise ValueError(f"hertz_impact: coupling_options apply to 'matching' and "
+                         f"'plain-hybrid', not {method!r}; drop them")
     ref = hertz_reference(radius=radius, speed=speed)
     gap = HERTZ_GAP * ref["delta_max"]
     material = elastic_aluminium()
@@ -534,7 +542,8 @@ def hertz_impact(method, n, *, speed=HERTZ_SPEED, radius=HERTZ_RADIUS, ratio=1.0
             couplings = [MasterSlaveCoupling(solid, sph, tags, HERTZ_FACE)]
         else:
             kind = MatchingDegreeCoupling if method == "matching" else PlainHybridCoupling
-            couplings = [kind(solid, sph, tags, HERTZ_FACE, mode="contact")]
+            couplings = [kind(solid, sph, tags, HERTZ_FACE, mode="contact",
+                              **(coupling_options or {}))]
 
         def ball_momentum():
             p = solver_particles(sph)
@@ -562,7 +571,10 @@ def hertz_impact(method, n, *, speed=HERTZ_SPEED, radius=HERTZ_RADIUS, ratio=1.0
             "F_max_N": figures["F_max"],
             "F_max_error": abs(figures["F_max"] / ref["F_max_measured"] - 1.0),
             "restitution": figures["restitution"], "mass_error": abs(mass / ref["mass"] - 1.0),
-            "energy_error": energy_error(total, kinetic0), "penetrations": int(inside.max()),
+            "energy_error": energy_error(total, kinetic0),
+            "interface_heat": comm.allreduce(sum(getattr(c, "absorbed_energy", 0.0)
+                                                 for c in couplings)) / kinetic0,
+            "penetrations": int(inside.max()),
             "wall_time": wall, "steps": steps, "timings": dict(sim.timings),
             "particles": 0 if sph is None else comm.allreduce(solver_particles(sph).n_owned),
             "cells": comm.allreduce(solid.num_cells), "dx": spacing, "history": (t, p)}
