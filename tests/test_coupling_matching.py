@@ -285,12 +285,14 @@ def test_separation_and_recompaction_between_two_walls():
     assert reversals == 2, f"the block's velocity reversed {reversals} times, not twice"
 
 
-def collision_history(comm, distributed, cls, transfer, t_end=3e-6, mode="tied"):
+def collision_history(comm, distributed, cls, transfer, t_end=3e-6, mode="tied",
+                      **options):
     """The free collision of test_power_and_momentum_of_a_free_collision: the total reaction
-    on the virtual particles at every step, the final energies and momentum."""
+    on the virtual particles at every step, the final energies and momentum (options: the
+    coupling's)."""
     solid, sph, coupling, _ = scene(fe_speed=20.0, speed=80.0, cls=cls, comm=comm,
                                     distributed=distributed, count_penetrations=True,
-                                    transfer=transfer, mode=mode)
+                                    transfer=transfer, mode=mode, **options)
     sim = Simulation(solid=solid, particles=sph, couplings=[coupling])
     history = {"t": [], "force": [], "virtual": [], "inside": []}
 
@@ -322,13 +324,17 @@ def test_distributed_coupling_matches_serial(cls, transfer):
     assert_agree(par, ref)
 
 
-def test_distributed_contact_mode_matches_serial():
+@pytest.mark.parametrize("virtual_stress", ["cell", "particles"])
+def test_distributed_contact_mode_matches_serial(virtual_stress):
     """Contact mode through the rebound (8 us): the virtual particles that the particles
     pull are dropped, under MPI by their owner on the reaction summed over the copies; the
-    same particles are dropped at every step as serially, with the same reactions."""
-    par = collision_history(COMM, True, MatchingDegreeCoupling, "surface", 8e-6, "contact")
+    same particles are dropped at every step as serially, with the same reactions. With
+    the particles' stress the owner sums its copies' Shepard sums: every real particle
+    counted once on any partition."""
+    par = collision_history(COMM, True, MatchingDegreeCoupling, "surface", 8e-6, "contact",
+                            virtual_stress=virtual_stress)
     ref = collision_history(MPI.COMM_SELF, False, MatchingDegreeCoupling, "surface", 8e-6,
-                            "contact")
+                            "contact", virtual_stress=virtual_stress)
     assert ref["virtual"].min() < ref["virtual"].max()  # some were dropped
     assert_agree(par, ref)
 
