@@ -4,8 +4,10 @@ FE-only penalty contact (issue 4: contact time and peak force within 15 %)."""
 
 import numpy as np
 import pytest
+from mpi4py import MPI
 
 from dolfinx_sph.coupling.problems import HERTZ_SPEED, hertz_impact, hertz_reference
+from scripts import load_script
 
 #: Test resolutions: particles (FE ball: cells) across the diameter. The contact radius is
 #: 0.95 mm, the spacing 0.83 mm at 12 and the FE cell 0.63 mm at 16.
@@ -67,6 +69,22 @@ def test_matching_degree_with_the_particles_stress_gives_the_pair_work_back(
     assert abs(r["interface_heat"]) < 0.03
     assert r["restitution"] > 0.9
     assert r["t_c_error"] < 0.03 and r["F_max_error"] < 0.08
+
+
+@pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="the probe reads one rank's particles")
+def test_contact_probe_accounts_for_the_impact_energy():
+    """benchmarks/hertz_contact.py at 8 across: its energy account (block kinetic and
+    elastic, what the coupling gave the cells, ball kinetic and internal) sums to the
+    impact energy at the largest compression and at the end (measured within 0.03 %),
+    and the ball's pole particle starts half a spacing above the face."""
+    summary = load_script("benchmarks", "hertz_contact").main(
+        ["--n", "8", "--runs", "particles"])
+    run = summary["particles"]
+    for when in ("at_largest_compression", "at_end"):
+        assert sum(run[when].values()) == pytest.approx(1.0, abs=0.005)
+    assert run["at_end"]["ball_kinetic"] > 0.5
+    assert run["pole_height"]["start"] == pytest.approx(0.5, abs=0.02)
+    assert 0.0 < run["pole_height"]["lowest"] <= run["pole_height"]["start"]
 
 
 def test_master_slave_ball_on_block(record_property):

@@ -460,7 +460,8 @@ def _hertz_fe_ball(n, radius, speed, gap, comm):
 
 
 def hertz_impact(method, n, *, speed=HERTZ_SPEED, radius=HERTZ_RADIUS, ratio=1.0,
-                 run=HERTZ_RUN, comm=MPI.COMM_WORLD, distributed=None, coupling_options=None):
+                 run=HERTZ_RUN, comm=MPI.COMM_WORLD, distributed=None, coupling_options=None,
+                 probe=None):
     """An elastic aluminium ball (``materials.elastic_aluminium``, no plasticity) dropped
     at ``speed`` on a block of the same material (HERTZ_BLOCK radii wide and thick, bottom
     fixed: the half-space), 3-D, measured against Hertz (:func:`hertz_reference`).
@@ -488,6 +489,8 @@ def hertz_impact(method, n, *, speed=HERTZ_SPEED, radius=HERTZ_RADIUS, ratio=1.0
         distributed: see :func:`particle_solver`.
         coupling_options: keyword options of the matching or plain hybrid coupling (e.g.
             ``{"virtual_stress": "particles"}``).
+        probe: called as probe(simulation, couplings) after every step (its time is left
+            out of wall_time), e.g. benchmarks/hertz_contact.py's energy account.
 
     Returns:
         dict: t_c_us, F_max_N and their errors against Hertz, restitution, mass_error (the
@@ -559,6 +562,8 @@ def hertz_impact(method, n, *, speed=HERTZ_SPEED, radius=HERTZ_RADIUS, ratio=1.0
         start = time.perf_counter()
         history.append((s.t, ball_momentum(), s.energy()["total"],
                         max(c.penetrations() for c in couplings)))
+        if probe is not None:
+            probe(s, couplings)
         probe_time[0] += time.perf_counter() - start
 
     start = time.perf_counter()
