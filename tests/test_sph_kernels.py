@@ -24,7 +24,9 @@ def test_kernel_normalisation_and_gradient(kind, dim):
     w = np.array([kernel_value(kind, dim, ri, h) for ri in r[::100]])
     rr = r[::100]
     measure = {1: 2.0, 2: 2.0 * np.pi * rr, 3: 4.0 * np.pi * rr**2}[dim]
-    assert np.trapz(measure * w, rr) == pytest.approx(1.0, abs=1e-3)
+    f = measure * w
+    # the trapezoidal rule written out (numpy 2 renamed np.trapz)
+    assert np.sum(0.5 * (f[1:] + f[:-1]) * np.diff(rr)) == pytest.approx(1.0, abs=1e-3)
     assert kernel_value(kind, dim, SUPPORT * h, h) == 0.0
     # gradient factor against a central difference of W
     for ri in (0.3, 0.9, 1.1, 1.7):
