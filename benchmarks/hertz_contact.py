@@ -29,7 +29,7 @@ class ContactProbe:
         self.rows = []
         self._gid = self._node = self._cell = None
 
-    def __call__(self, sim, couplings):
+    def __call__(self, sim, couplings, e):
         ps = solver_particles(sim.particles)
         solid = sim.solid
         no = ps.n_owned
@@ -44,7 +44,6 @@ class ContactProbe:
             self._cell = int(np.flatnonzero(top)[np.argmin(np.linalg.norm(
                 (centres[top] - below)[:, [0, 2]], axis=1))])
         i = int(np.flatnonzero(ps.gid[:no] == self._gid)[0])
-        e = sim.energy()
         absorbed = sum(getattr(c, "absorbed_energy", 0.0) for c in couplings)
         sigma = ps.S[i, 1, 1] - ps.p[i]
         cell_sigma = solid.state.S[self._cell, 1, 1] - solid.state.p[self._cell]

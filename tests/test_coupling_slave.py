@@ -309,9 +309,8 @@ def test_reach_pairs_equal_brute_force_with_far_field_facets():
     far = rng.uniform(-20.0, 20.0, (40, 3)) * [1.0, 0.0, 1.0]
     centre = np.vstack([near, far])
     reach = np.concatenate([np.full(60, 0.4), np.full(40, 6.0)])
-    facets, points, off, ind = reach_pairs(centre, reach, x)
-    rows = facets[np.repeat(np.arange(len(facets)), np.diff(off))]
-    found = set(zip(rows.tolist(), points[ind].tolist()))
+    facet, point = reach_pairs(centre, reach, x)
+    found = set(zip(facet.tolist(), point.tolist()))
     dist = np.linalg.norm(centre[:, None, :] - x[None, :, :], axis=2)
     exact = set(zip(*[a.tolist() for a in np.nonzero(dist < reach[:, None])]))
     assert found == exact and len(exact) > 100

@@ -203,14 +203,12 @@ class MatchingDegreeCoupling:
         count, hsum = np.zeros(len(size)), np.zeros(len(size))
         touching = np.zeros(len(size))
         if len(size) and len(xp):
-            facets, near, off, ind = reach_pairs(centre, reach, xp)
-            rows = facets[np.repeat(np.arange(len(facets)), np.diff(off))]
+            rows, near = reach_pairs(centre, reach, xp)
             count = np.bincount(rows, minlength=len(size)).astype(np.float64)
-            hsum = np.bincount(rows, weights=hp[near][ind], minlength=len(size))
+            hsum = np.bincount(rows, weights=hp[near], minlength=len(size))
             if self.mode == "contact":
                 touching = np.bincount(rows, weights=self._touches(
-                    near[ind], centre[rows], radius[rows], normal[rows]),
-                    minlength=len(size))
+                    near, centre[rows], radius[rows], normal[rows]), minlength=len(size))
         if self.comm.size > 1:
             every = np.concatenate([count, hsum, touching])
             self.comm.Allreduce(MPI.IN_PLACE, every, op=MPI.SUM)

@@ -489,8 +489,9 @@ def hertz_impact(method, n, *, speed=HERTZ_SPEED, radius=HERTZ_RADIUS, ratio=1.0
         distributed: see :func:`particle_solver`.
         coupling_options: keyword options of the matching or plain hybrid coupling (e.g.
             ``{"virtual_stress": "particles"}``).
-        probe: called as probe(simulation, couplings) after every step (its time is left
-            out of wall_time), e.g. benchmarks/hertz_contact.py's energy account.
+        probe: called as probe(simulation, couplings, energy) after every step, with the
+            step's ``Simulation.energy()`` (its time is left out of wall_time), e.g.
+            benchmarks/hertz_contact.py's energy account.
 
     Returns:
         dict: t_c_us, F_max_N and their errors against Hertz, restitution, mass_error (the
@@ -560,10 +561,11 @@ def hertz_impact(method, n, *, speed=HERTZ_SPEED, radius=HERTZ_RADIUS, ratio=1.0
 
     def record(s):
         start = time.perf_counter()
-        history.append((s.t, ball_momentum(), s.energy()["total"],
+        energy = s.energy()
+        history.append((s.t, ball_momentum(), energy["total"],
                         max(c.penetrations() for c in couplings)))
         if probe is not None:
-            probe(s, couplings)
+            probe(s, couplings, energy)
         probe_time[0] += time.perf_counter() - start
 
     start = time.perf_counter()

@@ -420,10 +420,9 @@ class MasterSlaveCoupling(_SlaveContact):
         # inside a shell lies wholly inside the surface's box: only a layer is gathered)
         # and less than its radius in front of its centre's plane (a warped facet leaves
         # that plane by less), not the body above a large far-field facet
-        facets, points, off, ind = reach_pairs(centre, reach, ps.x[:n])
-        rows = facets[np.repeat(np.arange(len(facets)), np.diff(off))]
-        height = np.einsum("ij,ij->i", ps.x[points[ind]] - centre[rows], normal[rows])
-        near = points[np.unique(ind[height < radius[rows]])]
+        rows, points = reach_pairs(centre, reach, ps.x[:n])
+        height = np.einsum("ij,ij->i", ps.x[points] - centre[rows], normal[rows])
+        near = np.unique(points[height < radius[rows]])
         dim = ps.dim
         packed = np.hstack([ps.gid[near, None].astype(np.float64), ps.x[near], ps.v[near],
                             ps.m[near, None]])

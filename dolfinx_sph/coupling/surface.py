@@ -16,7 +16,7 @@ def _tag_list(tags):
 
 
 def reach_pairs(centre, reach, x):
-    """The points of x within each facet's reach of its centre.
+    """The pairs (facet, point) of each point of x within a facet's reach of its centre.
 
     Only the facets whose reach meets the points' box take part, and only the points in
     the box of those facets' reaches: the search grid's cells follow the largest reach,
@@ -28,12 +28,11 @@ def reach_pairs(centre, reach, x):
         x: (N, dim) points.
 
     Returns:
-        (facets, points, offsets, indices): the facets and points taken part (indices into
-        centre and x) and the CSR list over ``facets`` of indices into ``points``.
+        (facet, point): per pair, the indices into centre and into x.
     """
     empty = np.zeros(0, dtype=np.int64)
     if len(centre) == 0 or len(x) == 0:
-        return empty, empty, np.zeros(1, dtype=np.int64), empty
+        return empty, empty
     lo, hi = x.min(axis=0), x.max(axis=0)
     facets = np.flatnonzero(np.all((centre + reach[:, None] > lo)
                                    & (centre - reach[:, None] < hi), axis=1))
@@ -43,7 +42,7 @@ def reach_pairs(centre, reach, x):
     # cross_pairs' criterion r < SUPPORT (h_q + h_s) / 2 with h_s = 0 is r < reach
     offsets, indices = cross_pairs(centre[facets], 2.0 * reach[facets] / SUPPORT, x[points],
                                    np.zeros(len(points)))
-    return facets, points, offsets, indices
+    return facets[np.repeat(np.arange(len(facets)), np.diff(offsets))], points[indices]
 
 
 class CouplingSurface:

@@ -79,8 +79,8 @@ def chunk_bounds(offsets, n_chunks):
 
 class PairRecord:
     """The pairs inside the support of one CSR list with their F_ij and Pi_ij, recorded
-    by :func:`force_pass` over a half list so that :func:`material_pass` at the same positions skips the skin, the
-    kernel and the viscosity.
+    by :func:`force_pass` over a half list so that :func:`material_pass` at the same
+    positions skips the skin, the kernel and the viscosity.
 
     Args:
         n_slots: length of the list's ``indices``.
