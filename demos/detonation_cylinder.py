@@ -24,16 +24,21 @@ without limit.
 Writes into --output: history.csv (outer wall position at the collision and the quarter
 planes, detonation-front and collision-site positions, energies), cut_05us.png,
 cut_10us.png, cut_17us.png (mesh and particles), wall_radius.png, collision.png,
-shell.xdmf (mesh fields) and particles.pvd (ParaView), summary.md.
+shell.xdmf (mesh fields) and particles.pvd (ParaView), summary.md. With --checkpoint-every
+or --stop-after it keeps a checkpoint in OUTPUT/checkpoint (the scene and the loop's
+history); --resume goes on from it, appending to the same files.
 
 Run:
     /usr/bin/python3 demos/detonation_cylinder.py --quick
     /usr/bin/python3 demos/detonation_cylinder.py --resolution 40 --output out/det
     /usr/bin/python3 demos/detonation_cylinder.py --dim 3 --quick --output out/det3
+    /usr/bin/python3 demos/detonation_cylinder.py --dim 3 --resolution 28 --output out/d28 \
+        --checkpoint-every 200 --stop-after 2000      # then the same with --resume
 """
 
 import argparse
 import csv
+import json
 import logging
 import os
 import time
@@ -77,7 +82,22 @@ def parse_args(argv=None):
                         help="coarse run: 20 particles across, to 8 us (under a minute)")
     parser.add_argument("--no-guard", dest="guard", action="store_false",
                         help="no non-penetration guard on the inner faces (the coupling alone)")
+    parser.add_argument("--checkpoint-every", type=_steps, default=0, metavar="STEPS",
+                        help="write OUTPUT/checkpoint every STEPS steps (0: only at --stop-after)")
+    parser.add_argument("--stop-after", type=_steps, default=0, metavar="STEPS",
+                        help="stop after STEPS steps of this call, with a checkpoint (a batch "
+                             "job's time limit); go on with --resume")
+    parser.add_argument("--resume", action="store_true",
+                        help="go on from OUTPUT/checkpoint (same --dim, --resolution or "
+                             "--quick, and guard)")
     return parser.parse_args(argv)
+
+
+def _steps(text):
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{value} steps: give 0 or more")
+    return value
 
 
 def build(n_across, dim, *, guard=True):
@@ -271,7 +291,8 @@ def plot_cut(path, solid, ps, t, dx):
 
 
 def main(argv=None):
-    """Run the demo; return its figures (wall velocities, crossings, energy, wall time)."""
+    """Run the demo; return its figures (wall velocities, crossings, energy, wall time), or
+    where --stop-after stopped it, {"stopped": True, "t": ..., "steps": ...}."""
     args = parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     if MPI.COMM_WORLD.size > 1:
@@ -282,45 +303,52 @@ def main(argv=None):
     # from there on particles leak through them at this resolution (docs/detonation.md)
     t_end = min(args.t_end, QUICK_END) if args.quick else args.t_end
     out = args.output
+    checkpoint = os.path.join(out, "checkpoint")
+    if args.resume and not os.path.exists(os.path.join(checkpoint, _SCENE_FILE)):
+        raise SystemExit(f"detonation_cylinder.py --resume: no checkpoint in '{checkpoint}'; "
+                         "write one first with --checkpoint-every or --stop-after")
+    scene = {"dim": args.dim, "across": n_across, "guard": args.guard}
+    if args.resume:
+        _check_scene(checkpoint, scene)
     os.makedirs(out, exist_ok=True)
     sim, solid, sph, coupling, dx, steel, hmx, guard = build(n_across, args.dim,
                                                              guard=args.guard)
     ps = sph.ps
     mid, quarter = outer_nodes(solid, 0.5 * LENGTH), outer_nodes(solid, 0.25 * LENGTH)
+    loop = _LoopState(int(ps.gid[:ps.n_owned].max()) + 1, sim.energy()["total"])
+    if args.resume:
+        loop.restore(sim.load_checkpoint(checkpoint))
+    c = loop.counters
     xdmf = XDMFOutput(solid, os.path.join(out, "shell.xdmf"),
-                      fields=("displacement", "velocity", "pressure", "plastic_strain"))
+                      fields=("displacement", "velocity", "pressure", "plastic_strain"),
+                      append=args.resume)
     parts = ParticleOutput(sph, os.path.join(out, "particles.pvd"),
                            fields=("velocity", "pressure", "density", "burn"),
-                           comm=MPI.COMM_SELF)
-    energy0 = sim.energy()
-    rows, cuts_done, inside, crossed = [], set(), 0, 0
-    now_crossed = now_inside = now_pushed = pushed = pushed_steps = 0
-    guard_impulse = 0.0
-    vented = np.zeros(int(ps.gid[:ps.n_owned].max()) + 1, dtype=bool)
-    next_write, write_every = 0.0, 1e-6
-    start = time.perf_counter()
+                           comm=MPI.COMM_SELF, times=loop.written)
+    write_every = 1e-6
+    start, steps_here = time.perf_counter(), 0
     while True:
         t = sim.t
         e = sim.energy()
         lo, hi, peak = fronts(ps, dx, 0.5 * hmx.eos.p_cj)
-        rows.append({"t": t, "x_mid": float(radial(solid.x[mid]).mean()),
-                     "x_quarter": float(radial(solid.x[quarter]).mean()),
-                     "v_mid": float(radial_velocity(solid.x[mid], solid.v[mid]).mean()),
-                     "v_quarter": float(radial_velocity(solid.x[quarter],
-                                                        solid.v[quarter]).mean()),
-                     "front_bottom": lo, "front_top": hi, "peak_y": peak,
-                     "through_shell": now_crossed, "inside_cells": now_inside,
-                     "pushed_back": now_pushed,
-                     "energy_total": e["total"], "fe_kinetic": e["fe_kinetic"],
-                     "sph_kinetic": e["sph_kinetic"], "sph_internal": e["sph_internal"]})
-        if t >= next_write - 1e-15:
+        loop.rows.append({
+            "t": t, "x_mid": float(radial(solid.x[mid]).mean()),
+            "x_quarter": float(radial(solid.x[quarter]).mean()),
+            "v_mid": float(radial_velocity(solid.x[mid], solid.v[mid]).mean()),
+            "v_quarter": float(radial_velocity(solid.x[quarter], solid.v[quarter]).mean()),
+            "front_bottom": lo, "front_top": hi, "peak_y": peak,
+            "through_shell": c["now_crossed"], "inside_cells": c["now_inside"],
+            "pushed_back": c["now_pushed"], "energy_total": e["total"],
+            "fe_kinetic": e["fe_kinetic"], "sph_kinetic": e["sph_kinetic"],
+            "sph_internal": e["sph_internal"]})
+        if t >= c["next_write"] - 1e-15:
             xdmf.write(t)
             parts.write(t)
-            next_write += write_every
+            c["next_write"] += write_every
         for tc in CUTS:
-            if tc not in cuts_done and t >= tc * (1.0 - 1e-9):
+            if tc not in loop.cuts_done and t >= tc * (1.0 - 1e-9):
                 plot_cut(os.path.join(out, f"cut_{tc * 1e6:02.0f}us.png"), solid, ps, t, dx)
-                cuts_done.add(tc)
+                loop.cuts_done.append(tc)
         if t >= t_end * (1.0 - 1e-12):
             break
         dt = min(sim.stable_time_step(), t_end - t)
@@ -328,17 +356,29 @@ def main(argv=None):
             if t < tc < t + dt:
                 dt = tc - t
         sim.step(dt)
-        now_inside = coupling.penetrations()
-        now_crossed = crossed_walls(solid, ps, vented, dx)
-        inside, crossed = max(inside, now_inside), max(crossed, now_crossed)
+        steps_here += 1
+        c["now_inside"] = coupling.penetrations()
+        c["now_crossed"] = crossed_walls(solid, ps, loop.vented, dx)
+        c["inside"] = max(c["inside"], c["now_inside"])
+        c["crossed"] = max(c["crossed"], c["now_crossed"])
         if guard is not None:
-            now_pushed = guard.diagnostics["penetrations"]
-            pushed, pushed_steps = max(pushed, now_pushed), pushed_steps + (now_pushed > 0)
-            guard_impulse += guard.diagnostics["impulse"]
+            c["now_pushed"] = guard.diagnostics["penetrations"]
+            c["pushed"] = max(c["pushed"], c["now_pushed"])
+            c["pushed_steps"] += c["now_pushed"] > 0
+            c["guard_impulse"] += guard.diagnostics["impulse"]
         if not np.isfinite(ps.x[:ps.n_owned]).all() or not np.isfinite(solid.v).all():
             raise FloatingPointError(f"NaN at t = {sim.t:.3e} s")
-    wall_time = time.perf_counter() - start
+        stop = args.stop_after and steps_here >= args.stop_after
+        if stop or (args.checkpoint_every and sim.step_count % args.checkpoint_every == 0):
+            loop.save(sim, checkpoint, scene, parts.times, time.perf_counter() - start)
+        if stop:
+            xdmf.close()
+            print(f"stopped after {steps_here} steps at t = {sim.t:.4e} s "
+                  f"(step {sim.step_count}); go on with --resume")
+            return {"stopped": True, "t": sim.t, "steps": sim.step_count}
+    wall_time = c["wall_time"] + time.perf_counter() - start
     xdmf.close()
+    rows = loop.rows
     with open(os.path.join(out, "history.csv"), "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
@@ -364,13 +404,13 @@ def main(argv=None):
         "x_mid": float(h["x_mid"][-1]), "x_quarter": float(h["x_quarter"][-1]),
         "gurney": float(v_gurney), "dim": args.dim, "t_collision": t_collision,
         "t_collision_expected": 0.5 * LENGTH / hmx.eos.D_cj,
-        "crossings": crossed, "inside_cells_max": inside, "guard": guard is not None,
-        "pushed_back_max": pushed, "pushed_back_steps": pushed_steps,
+        "crossings": c["crossed"], "inside_cells_max": c["inside"], "guard": guard is not None,
+        "pushed_back_max": c["pushed"], "pushed_back_steps": c["pushed_steps"],
         # what the guard gave the walls, against the outward momentum they have (none
         # yet in a run stopped before the shell moves: no share to give)
-        "guard_impulse_share": guard_impulse / outward if outward > 0.0 else float("nan"),
-        "vented": int(vented.sum()),
-        "energy_error": energy["total"] / energy0["total"] - 1.0,
+        "guard_impulse_share": c["guard_impulse"] / outward if outward > 0.0 else float("nan"),
+        "vented": int(loop.vented.sum()),
+        "energy_error": energy["total"] / c["energy0"] - 1.0,
         "wall_time": wall_time, "steps": sim.step_count, "particles": ps.n_owned,
         "cells": solid.num_cells, "dx": dx, "finite": bool(np.isfinite(h["x_mid"]).all()),
     }
@@ -378,6 +418,63 @@ def main(argv=None):
     _summary(out, figures, t_end, n_across)
     print(open(os.path.join(out, "summary.md")).read())
     return figures
+
+
+#: History columns that count particles (restored as integers from a checkpoint).
+_COUNT_COLUMNS = ("through_shell", "inside_cells", "pushed_back")
+#: The scene's options in a checkpoint folder, checked before a resumed run builds it.
+_SCENE_FILE = "scene.json"
+
+
+class _LoopState:
+    """What the loop keeps besides the scene: history rows, counters (crossings,
+    penetrations, the guard's pushes and impulse, the next output instant, the wall time
+    of earlier calls, the initial energy), the vented particles, the cuts drawn and the
+    particle instants written. Saved with the scene's checkpoint."""
+
+    def __init__(self, n_ids, energy0):
+        self.rows, self.cuts_done, self.written = [], [], []
+        self.vented = np.zeros(n_ids, dtype=bool)
+        self.counters = {"energy0": energy0, "inside": 0, "crossed": 0, "now_inside": 0,
+                         "now_crossed": 0, "now_pushed": 0, "pushed": 0, "pushed_steps": 0,
+                         "guard_impulse": 0.0, "next_write": 0.0, "wall_time": 0.0}
+
+    def save(self, sim, folder, scene, written, elapsed):
+        """Checkpoint the scene with this state (elapsed: this call's wall time so far)."""
+        counters = dict(self.counters, wall_time=self.counters["wall_time"] + elapsed)
+        keys = list(self.rows[0])
+        sim.save_checkpoint(folder, extra={
+            "row_keys": np.array(keys),
+            "rows": np.array([[row[k] for k in keys] for row in self.rows], dtype=float),
+            "counter_keys": np.array(list(counters)),
+            "counters": np.array(list(counters.values()), dtype=float),
+            "vented": self.vented, "cuts_done": np.array(self.cuts_done, dtype=float),
+            "written": np.array(written, dtype=float)})
+        with open(os.path.join(folder, _SCENE_FILE), "w") as f:
+            json.dump(scene, f)
+
+    def restore(self, extra):
+        """Take the state saved with a checkpoint (``Simulation.load_checkpoint``'s
+        return), with the types of a fresh state."""
+        keys = [str(k) for k in extra["row_keys"]]
+        self.rows = [{k: int(v) if k in _COUNT_COLUMNS else float(v) for k, v in zip(keys, row)}
+                     for row in extra["rows"]]
+        self.counters = {str(k): type(self.counters[str(k)])(v)
+                         for k, v in zip(extra["counter_keys"], extra["counters"])}
+        self.vented = extra["vented"].copy()
+        self.cuts_done = [float(t) for t in extra["cuts_done"]]
+        self.written = [float(t) for t in extra["written"]]
+
+
+def _check_scene(folder, scene):
+    """Refuse to resume a checkpoint of another scene, before anything is built."""
+    path = os.path.join(folder, _SCENE_FILE)
+    with open(path) as f:
+        saved = json.load(f)
+    if saved != scene:
+        raise SystemExit(f"detonation_cylinder.py --resume: the checkpoint in '{folder}' is "
+                         f"of the scene {saved}, these options give {scene}: resume with "
+                         "the options of the run that wrote it")
 
 
 def _plots(out, h, fig_values):

@@ -6,6 +6,7 @@ Nothing here runs unless a writer is created: a scene that asks for no output do
 import csv
 import logging
 import os
+import xml.etree.ElementTree as ET
 
 import numpy as np
 from mpi4py import MPI
@@ -33,10 +34,14 @@ class XDMFOutput:
         solid: The ExplicitSolid to write.
         path: Output file name (".xdmf"); its folder is created.
         fields: Names from :data:`MESH_FIELDS`.
+        append: Add to the series already in ``path`` (a run resumed from a checkpoint)
+            instead of starting it anew with the mesh. Instants up to the last one in the
+            file are not written again: a run that stopped after its last checkpoint has
+            written them already.
     """
 
     def __init__(self, solid, path, *, fields=("displacement", "velocity", "stress",
-                                               "plastic_strain", "damage")):
+                                               "plastic_strain", "damage"), append=False):
         unknown = [f for f in fields if f not in MESH_FIELDS]
         if unknown:
             raise ValueError(f"unknown output fields {unknown}: choose from {MESH_FIELDS}")
@@ -45,14 +50,19 @@ class XDMFOutput:
         if solid.comm.rank == 0:
             os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
         solid.comm.barrier()
-        self._file = dolfinx.io.XDMFFile(solid.comm, path, "w")
-        geometry = solid.mesh.geometry.x
-        current = geometry[solid._geometry_node, :solid.gdim].copy()
-        geometry[solid._geometry_node, :solid.gdim] = solid.X0
-        self._file.write_mesh(solid.mesh)
-        geometry[solid._geometry_node, :solid.gdim] = current
+        if append and not os.path.exists(path):
+            raise FileNotFoundError(f"no XDMF series '{path}' to append to: resume in the "
+                                    "output folder of the run that wrote it")
+        last = _last_instant(path, solid.comm) if append else None
+        self._file = dolfinx.io.XDMFFile(solid.comm, path, "a" if append else "w")
+        if not append:
+            geometry = solid.mesh.geometry.x
+            current = geometry[solid._geometry_node, :solid.gdim].copy()
+            geometry[solid._geometry_node, :solid.gdim] = solid.X0
+            self._file.write_mesh(solid.mesh)
+            geometry[solid._geometry_node, :solid.gdim] = current
         g = solid.gdim
-        self._last_time = None
+        self._last_time = last
         self._cell_functions = {}
         for name in self.fields:
             if name in ("displacement", "velocity"):
@@ -78,8 +88,9 @@ class XDMFOutput:
         return st.rho
 
     def write(self, t):
-        """Write every requested field at time t (a second call at the same t is ignored)."""
-        if t == self._last_time:
+        """Write every requested field at time t (ignored at or before the last instant
+        written)."""
+        if self._last_time is not None and t <= self._last_time:
             return
         self._last_time = t
         self.solid.sync_geometry()
@@ -101,6 +112,15 @@ class XDMFOutput:
         self._file.close()
 
 
+def _last_instant(path, comm):
+    """The latest time in an XDMF series, None before its first instant (collective)."""
+    times = None
+    if comm.rank == 0:
+        times = [float(t.get("Value")) for t in ET.parse(path).getroot().iter("Time")]
+    times = comm.bcast(times, root=0)
+    return max(times) if times else None
+
+
 #: Particle fields the VTU writer knows (besides the positions).
 PARTICLE_FIELDS = ("velocity", "density", "pressure", "von_mises", "plastic_strain",
                    "damage", "burn", "body")
@@ -119,10 +139,12 @@ class ParticleOutput:
         path: PVD file name (".pvd"); its folder is created.
         fields: Names from :data:`PARTICLE_FIELDS`.
         comm: Communicator of the particles.
+        times: Instants already written to this series (:attr:`times` of the run resumed
+            from a checkpoint): the collection keeps them and the numbering goes on.
     """
 
     def __init__(self, particles, path, *, fields=("velocity", "pressure", "plastic_strain",
-                                                   "damage"), comm=MPI.COMM_WORLD):
+                                                   "damage"), comm=MPI.COMM_WORLD, times=()):
         unknown = [f for f in fields if f not in PARTICLE_FIELDS]
         if unknown:
             raise ValueError(f"unknown particle fields {unknown}: choose from {PARTICLE_FIELDS}")
@@ -139,7 +161,12 @@ class ParticleOutput:
         if comm.rank == 0:
             os.makedirs(self.folder, exist_ok=True)
         comm.barrier()
-        self._entries = []
+        self._entries = [float(t) for t in times]
+
+    @property
+    def times(self):
+        """The instants written so far, in order."""
+        return list(self._entries)
 
     def _set(self):
         owner = getattr(self.particles, "solver", self.particles)

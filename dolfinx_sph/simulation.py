@@ -25,6 +25,8 @@ logger = logging.getLogger(__name__)
 
 #: Default CFL factor: a safety margin of 10 % on the element-eigenvalue estimate.
 DEFAULT_CFL = 0.9
+#: Prefix of a checkpoint's entries that belong to the caller (``save_checkpoint(extra=)``).
+_EXTRA = "extra_"
 
 
 def validate_cfl(cfl):
@@ -423,9 +425,18 @@ class Simulation:
     def _checkpoint_file(self, folder):
         return os.path.join(folder, f"checkpoint_{self.comm.size}ranks_{self.comm.rank}.npz")
 
-    def save_checkpoint(self, folder):
+    def save_checkpoint(self, folder, *, extra=None):
         """Write the full state of the scene, one file per rank: the solid, the particles
-        (owned), the couplings' energy accounts and the loop's own step history."""
+        (owned), the couplings' energy accounts and the loop's own step history.
+
+        The file is written aside and then renamed over the last one, so a run killed
+        while writing keeps its previous checkpoint.
+
+        Args:
+            folder: Folder of the checkpoint files (created).
+            extra: Arrays of the caller's own loop by name (a demo's history and
+                counters), stored with the scene; :meth:`load_checkpoint` returns them.
+        """
         if self.comm.rank == 0:
             os.makedirs(folder, exist_ok=True)
         self.comm.barrier()
@@ -441,11 +452,20 @@ class Simulation:
         undefined = [np.nan if v is None else v for v in (self.dt0, self._dt_prev)]
         data["sim_scalars"] = np.array([*undefined, self.coupling_work,
                                         self._step_coupling_work, self._t, self._steps])
-        np.savez(self._checkpoint_file(folder), **data)
+        data.update({f"{_EXTRA}{name}": np.asarray(value)
+                     for name, value in (extra or {}).items()})
+        path = self._checkpoint_file(folder)
+        with open(path + ".part", "wb") as out:
+            np.savez(out, **data)
+        os.replace(path + ".part", path)
 
     def load_checkpoint(self, folder):
         """Restore a checkpoint written by :meth:`save_checkpoint` into a scene built the
-        same way (same parts, couplings and number of ranks; collective)."""
+        same way (same parts, couplings and number of ranks; collective).
+
+        Returns:
+            The ``extra`` arrays saved with it, by name (empty without).
+        """
         path = self._checkpoint_file(folder)
         found = self.comm.allreduce(int(os.path.exists(path)), op=MPI.MIN)
         if not found:
@@ -453,6 +473,7 @@ class Simulation:
                                     "restart with the number of ranks that wrote it")
         with np.load(path) as data:
             state = {k: data[k] for k in data.files}
+        extra = {k[len(_EXTRA):]: state.pop(k) for k in list(state) if k.startswith(_EXTRA)}
         has = {"solid": "x" in state, "particles": "sph_scalars" in state}
         for part, held in has.items():
             if held != (getattr(self, part) is not None):
@@ -471,3 +492,4 @@ class Simulation:
         for i, coupling in enumerate(self.couplings):
             if hasattr(coupling, "restore_state"):
                 coupling.restore_state(_prefixed(state, f"coupling{i}_"))
+        return extra

@@ -1,6 +1,7 @@
 """The detonation-cylinder demo runs end to end (--quick) and shows its physics."""
 
 import os
+import re
 
 import numpy as np
 import pytest
@@ -46,3 +47,64 @@ def test_detonation_cylinder_3d_quick_holds_its_charge(tmp_path):
     assert figures["crossings"] == 0 and figures["inside_cells_max"] == 0
     assert figures["v_mid"] > figures["v_quarter"] > 0.0
     assert abs(figures["energy_error"]) < 0.05
+
+
+class _Killed(Exception):
+    """The stand-in for a job killed between two checkpoints."""
+
+
+@pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="the FE-SPH coupling is serial so far")
+def test_detonation_cylinder_resumes_from_its_checkpoint(tmp_path, monkeypatch):
+    """The quick run stopped by --stop-after, resumed, killed 15 steps after its last
+    checkpoint and resumed again ends where the uninterrupted run ends: the same number
+    of steps, the walls' velocities and positions to 1e-9 relative (the neighbour list is
+    built anew at each restart: round-off), every history row once (its times to 1e-12
+    relative, its energy account to 1e-9 of the charge's energy) and every output instant
+    once in the XDMF and particle series."""
+    demo = load_script("demos", "detonation_cylinder")
+    straight = demo.main(["--quick", "--output", str(tmp_path / "straight")])
+    out = str(tmp_path / "parts")
+    stopped = demo.main(["--quick", "--output", out, "--stop-after", "40"])
+    assert stopped["stopped"] and stopped["steps"] == 40
+    step = demo.Simulation.step
+
+    def killed_at_step_90(sim, dt):
+        if sim.step_count == 90:
+            raise _Killed
+        step(sim, dt)
+
+    monkeypatch.setattr(demo.Simulation, "step", killed_at_step_90)
+    with pytest.raises(_Killed):
+        demo.main(["--quick", "--output", out, "--resume", "--checkpoint-every", "25"])
+    monkeypatch.undo()
+    resumed = demo.main(["--quick", "--output", out, "--resume"])
+    assert resumed["steps"] == straight["steps"]
+    for name in ("v_mid", "v_quarter", "x_mid", "x_quarter", "energy_error"):
+        assert resumed[name] == pytest.approx(straight[name], rel=1e-9, abs=1e-12), name
+    assert resumed["crossings"] == straight["crossings"] == 0
+    history = [np.genfromtxt(os.path.join(folder, "history.csv"), delimiter=",", names=True)
+               for folder in (str(tmp_path / "straight"), out)]
+    assert len(history[0]) == len(history[1]) == straight["steps"] + 1
+    assert np.allclose(history[1]["t"], history[0]["t"], rtol=1e-12, atol=0.0)
+    scale = history[0]["energy_total"][0]
+    for name in ("energy_total", "fe_kinetic", "sph_kinetic", "sph_internal"):
+        assert np.abs(history[1][name] - history[0][name]).max() <= 1e-9 * scale, name
+    for series, pattern in (("shell.xdmf", r'Time Value="([^"]+)"'),
+                            ("particles.pvd", r'timestep="([^"]+)"')):
+        times = [np.array(re.findall(pattern, open(os.path.join(folder, series)).read()),
+                          dtype=float) for folder in (str(tmp_path / "straight"), out)]
+        assert len(times[1]) == len(times[0]) and np.allclose(times[1], times[0], rtol=1e-9)
+
+
+@pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="the FE-SPH coupling is serial so far")
+def test_detonation_cylinder_refuses_a_bad_resume(tmp_path):
+    """--resume without a checkpoint, or with options of another scene, and a negative
+    step count: one-line errors before anything is built."""
+    demo = load_script("demos", "detonation_cylinder")
+    with pytest.raises(SystemExit, match="no checkpoint in"):
+        demo.main(["--quick", "--output", str(tmp_path), "--resume"])
+    demo.main(["--quick", "--output", str(tmp_path), "--stop-after", "2"])
+    with pytest.raises(SystemExit, match="resume with the options of the run that wrote it"):
+        demo.main(["--quick", "--no-guard", "--output", str(tmp_path), "--resume"])
+    with pytest.raises(SystemExit):
+        demo.parse_args(["--stop-after", "-1"])

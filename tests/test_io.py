@@ -5,6 +5,7 @@ import os
 import xml.etree.ElementTree as ET
 
 import numpy as np
+import pytest
 from mpi4py import MPI
 
 import dolfinx.mesh
@@ -121,3 +122,49 @@ def test_particle_series_reads_back_with_every_rank_and_field(tmp_path_factory):
         assert ".pvd" in str(err)
     else:
         raise AssertionError("a non-.pvd path was accepted")
+
+
+def test_resumed_series_go_on_where_the_first_run_stopped(tmp_path_factory):
+    """A run resumed from a checkpoint appends to its XDMF series (the mesh is not written
+    again, nor the instants already there) and its particle series keeps the earlier
+    instants and file numbers; appending to a series that is not there is refused."""
+    from dolfinx_sph.io import ParticleOutput
+    from dolfinx_sph.sph import box
+
+    comm = MPI.COMM_WORLD
+    folder = shared_tmp(tmp_path_factory)
+    solid = make_solid()
+    path = os.path.join(folder, "resumed.xdmf")
+    first = XDMFOutput(solid, path, fields=("velocity", "pressure"))
+    first.write(0.0)
+    first.write(1e-6)  # a run stopped after its last checkpoint wrote this already
+    first.close()
+    again = XDMFOutput(solid, path, fields=("velocity", "pressure"), append=True)
+    again.write(1e-6)
+    again.write(2e-6)
+    again.close()
+    comm.barrier()
+    root = ET.parse(path).getroot()
+    assert sum(1 for g in root.iter("Grid") if g.get("Name") == "mesh") == 1
+    for name in ("velocity", "pressure"):
+        series = [g for g in root.iter("Grid") if g.get("Name") == name
+                  and g.get("GridType") == "Collection"]
+        assert len(series) == 1
+        assert [float(t.get("Value")) for t in series[0].iter("Time")] == [0.0, 1e-6, 2e-6]
+    with pytest.raises(FileNotFoundError, match="no XDMF series"):
+        XDMFOutput(solid, os.path.join(folder, "absent.xdmf"), append=True)
+
+    ps = box([0.0, 0.0], [1e-3, 1e-3], 1e-4, 2700.0)
+    mine = ps.select(np.flatnonzero(np.arange(ps.n_owned) % comm.size == comm.rank))
+    pvd = os.path.join(folder, "resumed.pvd")
+    before = ParticleOutput(mine, pvd, fields=("velocity",), comm=comm)
+    before.write(0.0)
+    before.write(1e-6)
+    after = ParticleOutput(mine, pvd, fields=("velocity",), comm=comm, times=before.times)
+    after.write(2e-6)
+    comm.barrier()
+    if comm.rank == 0:
+        entries = ET.parse(pvd).getroot().findall(".//DataSet")
+        assert [float(e.get("timestep")) for e in entries[::comm.size]] == [0.0, 1e-6, 2e-6]
+        assert entries[-1].get("file") == f"resumed_r{comm.size - 1}_00002.vtu"
+        assert all(os.path.exists(os.path.join(folder, e.get("file"))) for e in entries)

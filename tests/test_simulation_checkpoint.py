@@ -1,6 +1,8 @@
 """Checkpoints: a coupled FE + SPH run (and a particle-only one) stopped at a checkpoint and
 resumed in a scene built anew matches the uninterrupted run; bad restarts are refused."""
 
+import os
+
 import numpy as np
 import pytest
 from mpi4py import MPI
@@ -52,6 +54,8 @@ def test_resumed_run_matches_the_uninterrupted_one(tmp_path_factory, with_solid)
     resumed = _scene(with_solid)
     resumed.load_checkpoint(folder)
     assert resumed.t == first.t and resumed.step_count == first.step_count
+    # the energy account of the last step, before any new one (a resumed loop's first row)
+    assert resumed.energy() == pytest.approx(first.energy(), rel=1e-12, abs=1e-12)
     resumed.run(T_END)
     assert resumed.step_count == straight.step_count
     x, v, e = _particles(resumed)
@@ -73,3 +77,24 @@ def test_a_checkpoint_of_another_scene_is_refused(tmp_path_factory):
     sim.run(0.2 * T_END, checkpoint=folder)
     with pytest.raises(ValueError, match="holds solid and this scene lacks them"):
         _scene(False).load_checkpoint(folder)
+
+
+def test_the_callers_arrays_come_back_with_the_checkpoint(tmp_path_factory):
+    """``save_checkpoint(extra=)`` stores a loop's own arrays with the scene and
+    ``load_checkpoint`` returns them as written; the file is renamed into place, so no
+    partial file is left beside it."""
+    folder = MPI.COMM_WORLD.bcast(str(tmp_path_factory.mktemp("ckpt")), root=0)
+    sim = _scene(False)
+    sim.run(0.2 * T_END)
+    rows = np.arange(12.0).reshape(4, 3) * sim.t
+    sim.save_checkpoint(folder, extra={"rows": rows, "keys": np.array(["t", "v", "e"]),
+                                       "done": np.array([True, False])})
+    MPI.COMM_WORLD.barrier()
+    assert not [name for name in os.listdir(folder) if name.endswith(".part")]
+    resumed = _scene(False)
+    extra = resumed.load_checkpoint(folder)
+    assert resumed.t == sim.t
+    assert set(extra) == {"rows", "keys", "done"}
+    assert np.array_equal(extra["rows"], rows)
+    assert list(extra["keys"]) == ["t", "v", "e"]
+    assert extra["done"].tolist() == [True, False]

@@ -141,8 +141,7 @@ class ExplicitSolid:
         self.step_count = 0
         self._dt_prev = None
         self._dt_kick = 0.0
-        self.energy = {"time": 0.0, "kinetic": 0.0, "internal": 0.0, "hourglass": 0.0,
-                       "external_work": 0.0, "eroded": 0.0}
+        self.energy = dict.fromkeys(self._ENERGY_KEYS, 0.0)
         self._kinetic_owned = 0.0
         # Work accumulated through the last kick, and that kick's own share: the kick at t_n
         # spans t_{n-1/2}..t_{n+1/2}, so the energies at t_n count half of it.
@@ -513,6 +512,7 @@ class ExplicitSolid:
         return energy, int(total[5])
 
     _STATE_FIELDS = ("rho", "e", "S", "p", "c", "eps_p", "T", "damage", "burn")
+    _ENERGY_KEYS = ("time", "kinetic", "internal", "hourglass", "external_work", "eroded")
 
     def checkpoint_state(self):
         """Every array and scalar that the next step reads, as a flat dict."""
@@ -522,7 +522,9 @@ class ExplicitSolid:
                     scalars=np.array([self.t, self.step_count,
                                       np.nan if self._dt_prev is None else self._dt_prev,
                                       self._e_hourglass, self._w_external, self._e_eroded,
-                                      self._step_hourglass, self._step_external]))
+                                      self._step_hourglass, self._step_external]),
+                    # the account of the last step, which energy() reads until the next one
+                    energy_account=np.array([self.energy[k] for k in self._ENERGY_KEYS]))
         return data
 
     def restore_state(self, data):
@@ -542,6 +544,7 @@ class ExplicitSolid:
         self._dt_prev = None if np.isnan(dt_prev) else float(dt_prev)
         self._e_hourglass, self._w_external, self._e_eroded = float(e_hg), float(w_ext), float(e_er)
         self._step_hourglass, self._step_external = float(step_hg), float(step_ext)
+        self.energy = {k: float(v) for k, v in zip(self._ENERGY_KEYS, data["energy_account"])}
         self._force_valid = False
         self._dt_stable = None
         self._geometry_synced = False
