@@ -381,7 +381,9 @@ def test_transfer_points_are_projections_on_the_facet(nfv):
     points = proj.copy()
     points[:, dim - 1] -= rng.uniform(0.1, 0.5, len(points))  # below the facet
     weight, node = np.empty((len(points), nfv)), np.empty((len(points), nfv), dtype=np.int64)
-    kernels.facet_transfer(points, x, facets, centre, np.array([0, 1]), weight, node)
+    facet = np.empty(len(points), dtype=np.int64)
+    kernels.nearest_centre(points, centre, 1.0, facet)
+    kernels.facet_transfer(points, x, facets, facet, weight, node)
     assert (node < nfv).all()
     assert np.allclose(weight.sum(axis=1), 1.0, atol=1e-14)
     assert np.allclose(np.einsum("ia,iad->id", weight, x[node]), proj, atol=1e-10)

@@ -136,26 +136,33 @@ def reached_cells(x, cells, candidates, centre, radius, depth, facet_eps, cell_e
 
     A facet reaches a cell when a node of the cell lies within ``depth`` of the facet's
     bounding sphere (centre, radius): every cell behind the facet down to the depth, and
-    the one touching it, are taken.
+    the one touching it, are taken. The facets are binned by centre with bins of the
+    largest reach, so a node meets only the facets of the bins around it.
     """
-    dim = x.shape[1]
     nv = cells.shape[1]
+    if centre.shape[0] == 0:
+        cell_eps[:] = 0
+        return
+    reach = radius + depth
+    grid = centre_grid(centre, reach.max())
+    point = np.zeros(3)
+    found = np.empty(centre.shape[0], dtype=np.int64)
     for k in range(candidates.shape[0]):
         c = candidates[k]
         best = 0
-        for f in range(centre.shape[0]):
-            if facet_eps[f] <= best:
-                continue
-            reach = radius[f] + depth[f]
-            reach2 = reach * reach
-            for a in range(nv):
+        for a in range(nv):
+            for d in range(x.shape[1]):
+                point[d] = x[cells[c, a], d]
+            for m in range(grid_ring(grid, point, 1, found)):
+                f = found[m]
+                if facet_eps[f] <= best:
+                    continue
                 r2 = 0.0
-                for d in range(dim):
-                    t = x[cells[c, a], d] - centre[f, d]
+                for d in range(x.shape[1]):
+                    t = point[d] - centre[f, d]
                     r2 += t * t
-                if r2 < reach2:
+                if r2 < reach[f] * reach[f]:
                     best = facet_eps[f]
-                    break
         cell_eps[k] = best
 
 
@@ -303,33 +310,24 @@ def projection_coordinates(p, x, nodes):
 
 
 @njit(cache=True)
-def facet_transfer(xv, x, facet_nodes, centre, active, weight, node):
+def facet_transfer(xv, x, facet_nodes, facet, weight, node):
     """Transfer point of each virtual particle on the coupling surface: its projection on
-    the nearest active facet (by centre distance), as facet-node weights (the facet's own
-    P1/Q1 shape functions at the projection, clipped to the facet) and node ids.
+    its facet (the nearest active one by centre, :func:`nearest_centre`), as facet-node
+    weights (the facet's own P1/Q1 shape functions at the projection, clipped to the
+    facet) and node ids.
 
     Args:
         xv: (n, dim) virtual-particle positions.
         x: (num_nodes, dim) nodal positions.
         facet_nodes: (F, nfv) nodes of every coupling facet (2: segment, 3: triangle,
             4: quadrilateral in DOLFINx tensor order).
-        centre: (F, dim) facet centres.
-        active: indices of the active facets.
+        facet: (n,) the facet of each virtual particle.
         weight, node: (n, nfv) outputs.
     """
     n, dim = xv.shape
     nfv = facet_nodes.shape[1]
     for i in range(n):
-        best, best_r2 = active[0], np.inf
-        for k in range(active.shape[0]):
-            f = active[k]
-            r2 = 0.0
-            for d in range(dim):
-                t = xv[i, d] - centre[f, d]
-                r2 += t * t
-            if r2 < best_r2:
-                best, best_r2 = f, r2
-        f = best
+        f = facet[i]
         for a in range(nfv):
             node[i, a] = facet_nodes[f, a]
         if nfv == 2:
@@ -376,18 +374,141 @@ def facet_transfer(xv, x, facet_nodes, centre, active, weight, node):
             weight[i, 3] = u * w
 
 
+#: Centres up to which a nearest-centre query scans every one: below it the bins do not
+#: pay (benchmarks/coupling_search.py: a binned query costs about what a scan of 500
+#: centres does).
+_ALL_CENTRES = 512
+#: Bins per axis of a centre grid at most.
+_MAX_BINS = 100_000
+
+
 @njit(cache=True)
-def nearest_centre(points, centre, out):
-    """Index (into centre) of the nearest centre of each point."""
+def centre_grid(centre, bin_size):
+    """Sparse bins of side bin_size over points (a surface's facet centres fill few of
+    the bins of its bounding box, so only the filled ones are kept).
+
+    Returns:
+        (lo (3,), n (3,) bins per axis, bin_size, keys (B,) sorted ids of the filled bins,
+        starts (B + 1,), order (F,): the points of bin keys[b] are
+        order[starts[b]:starts[b + 1]], in increasing index).
+    """
+    count, dim = centre.shape
+    lo = np.zeros(3)
+    n = np.ones(3, dtype=np.int64)
+    extent = 0.0
+    for d in range(dim):
+        lo[d] = centre[:, d].min()
+        extent = max(extent, centre[:, d].max() - lo[d])
+    # at most _MAX_BINS per axis: the bin ids stay within int64
+    size = max(bin_size, extent / _MAX_BINS, 1e-300)
+    for d in range(dim):
+        n[d] = int((centre[:, d].max() - lo[d]) / size) + 1
+    key = np.empty(count, dtype=np.int64)
+    for f in range(count):
+        b = 0
+        for d in range(3):
+            i = min(int((centre[f, d] - lo[d]) / size), n[d] - 1) if d < dim else 0
+            b = b * n[d] + i
+        key[f] = b
+    order = np.argsort(key, kind="mergesort")  # stable: a bin's points by index
+    keys = np.empty(count, dtype=np.int64)
+    starts = np.empty(count + 1, dtype=np.int64)
+    filled = 0
+    for k in range(count):
+        if k == 0 or key[order[k]] != keys[filled - 1]:
+            keys[filled] = key[order[k]]
+            starts[filled] = k
+            filled += 1
+    starts[filled] = count
+    return lo, n, size, keys[:filled], starts[:filled + 1], order
+
+
+@njit(cache=True)
+def grid_ring(grid, point, ring, found):
+    """The points in the bins ``ring`` bins or fewer (per axis) from the bin of point
+    (clamped into the grid), written to found[:count]; returns count. point: (3,) with
+    zeros past the dimension; found: room for every point of the grid."""
+    lo, n, size, keys, starts, order = grid
+    home = np.empty(3, dtype=np.int64)
+    for d in range(3):
+        home[d] = min(max(int(math.floor((point[d] - lo[d]) / size)), 0), n[d] - 1)
+    count = 0
+    for i0 in range(max(home[0] - ring, 0), min(home[0] + ring, n[0] - 1) + 1):
+        for i1 in range(max(home[1] - ring, 0), min(home[1] + ring, n[1] - 1) + 1):
+            for i2 in range(max(home[2] - ring, 0), min(home[2] + ring, n[2] - 1) + 1):
+                b = (i0 * n[1] + i1) * n[2] + i2
+                k = np.searchsorted(keys, b)
+                if k < keys.shape[0] and keys[k] == b:
+                    for m in range(starts[k], starts[k + 1]):
+                        found[count] = order[m]
+                        count += 1
+    return count
+
+
+@njit(cache=True)
+def scan_nearest_centre(points, centre, out):
+    """:func:`nearest_centre` by a scan of every centre: O(F) per point."""
     for i in range(points.shape[0]):
         best, best_r2 = 0, np.inf
         for f in range(centre.shape[0]):
             r2 = 0.0
-            for d in range(points.shape[1]):
+            for d in range(centre.shape[1]):
                 t = points[i, d] - centre[f, d]
                 r2 += t * t
             if r2 < best_r2:
                 best, best_r2 = f, r2
+        out[i] = best
+
+
+@njit(cache=True)
+def nearest_centre(points, centre, bin_size, out):
+    """Index (into centre) of the nearest centre of each point; of equally near ones the
+    lowest index (as a scan of all of them would give).
+
+    Beyond :data:`_ALL_CENTRES` centres they are binned (:func:`centre_grid`, bins of
+    bin_size: the facets' size) and each point looks at the bins in rings around its
+    own until no bin further out can hold a nearer centre: O(1) per point on a surface,
+    instead of O(F) (a large 3-D contact surface has 1e4 facets and more).
+    """
+    count, dim = centre.shape
+    if count <= _ALL_CENTRES:
+        scan_nearest_centre(points, centre, out)
+        return
+    grid = centre_grid(centre, bin_size)
+    size, n = grid[2], grid[1]
+    spread = 0  # axes with more than one bin
+    for d in range(3):
+        spread += n[d] > 1
+    if spread == 0:  # one bin holds them all
+        scan_nearest_centre(points, centre, out)
+        return
+    point = np.zeros(3)
+    found = np.empty(count, dtype=np.int64)
+    for i in range(points.shape[0]):
+        for d in range(dim):
+            point[d] = points[i, d]
+        best, best_r2 = -1, np.inf
+        ring = 0
+        while True:
+            if (2 * ring + 1) ** spread >= count:
+                # a point far from the surface: its rings would hold more bins than
+                # there are centres
+                scan_nearest_centre(points[i:i + 1], centre, out[i:i + 1])
+                best = out[i]
+                break
+            # rings are searched whole again (a few bins; no bookkeeping of the inner ones)
+            for m in range(grid_ring(grid, point, ring, found)):
+                f = found[m]
+                r2 = 0.0
+                for d in range(dim):
+                    t = points[i, d] - centre[f, d]
+                    r2 += t * t
+                if r2 < best_r2 or (r2 == best_r2 and f < best):
+                    best, best_r2 = f, r2
+            # a centre outside the searched bins is at least ring bins away
+            if best >= 0 and best_r2 < (ring * size) ** 2:
+                break
+            ring += 1
         out[i] = best
 
 

@@ -318,7 +318,7 @@ class MatchingDegreeCoupling:
         self._sources = None
         self._active = active
         self._facet_eps = eps
-        self._centre = centre
+        self._centre, self._size = centre, size
         if len(active) == 0:
             self._vp_cell = np.zeros(0, dtype=np.int64)
             self._vp_v = np.zeros((0, self.dim))
@@ -353,13 +353,19 @@ class MatchingDegreeCoupling:
         # real particle whose neighbours on the two sides of the interface have different
         # h loses the zeroth-order consistency of its kernel sum (a net force in a uniform
         # stress; measured R = 0.076 at L/dx = 0.5 with h = eta x sub-cell size)
-        nearest = np.empty(n, dtype=np.int64)
-        kernels.nearest_centre(x, np.ascontiguousarray(centre[active]), nearest)
-        h = h_mean[active][nearest]
-        self._sources = Sources(x, v, solid.cell_mass[cell] * weight, st.rho[cell], h,
-                                st.c[cell], st.p[cell] + solid.q[cell], st.S[cell],
-                                **self._gate(centre[active][nearest], normal[active][nearest]))
+        facet = self._nearest_active(x, centre, size)
+        self._sources = Sources(x, v, solid.cell_mass[cell] * weight, st.rho[cell],
+                                h_mean[facet], st.c[cell], st.p[cell] + solid.q[cell],
+                                st.S[cell], **self._gate(centre[facet], normal[facet]))
         return self._sources
+
+    def _nearest_active(self, points, centre, size):
+        """The nearest active facet (by centre) of each point."""
+        active = self._active
+        nearest = np.empty(len(points), dtype=np.int64)
+        kernels.nearest_centre(points, np.ascontiguousarray(centre[active]),
+                               float(size[active].max()), nearest)
+        return active[nearest]
 
     def _gate(self, face, normal):
         """Sources options: the kernel-sum consistency, and the contact gate (contact
@@ -597,8 +603,9 @@ class MatchingDegreeCoupling:
         slots = np.arange(num_facets * nfv, dtype=np.int64).reshape(num_facets, nfv)
         n = len(self._vp_cell)
         weight, slot = np.empty((n, nfv)), np.empty((n, nfv), dtype=np.int64)
-        kernels.facet_transfer(self._sources.x, coords.reshape(-1, dim), slots, self._centre,
-                               np.ascontiguousarray(self._active, dtype=np.int64), weight, slot)
+        facet = self._nearest_active(self._sources.x, self._centre, self._size)
+        kernels.facet_transfer(self._sources.x, coords.reshape(-1, dim), slots, facet, weight,
+                               slot)
         # the slip of the virtual particles against their transfer points (absorb_energy)
         v_facets = surface.facet_coordinates(self.solid.v).reshape(-1, dim)
         self._moved_force = (force, weight, slot,
@@ -616,12 +623,13 @@ class MatchingDegreeCoupling:
         """Facet-node weights and nodes of each virtual particle's transfer point (its
         projection on the nearest active coupling facet)."""
         surface = self.surface
-        centre, _, _, _ = surface.geometry(self.solid.x)
+        centre, size, _, _ = surface.geometry(self.solid.x)
         nfv = surface.facet_nodes.shape[1]
         n = len(self._vp_cell)
         weight, node = np.empty((n, nfv)), np.empty((n, nfv), dtype=np.int64)
-        kernels.facet_transfer(self._sources.x, self.solid.x, surface.facet_nodes, centre,
-                               np.ascontiguousarray(self._active, dtype=np.int64), weight, node)
+        facet = self._nearest_active(self._sources.x, centre, size)
+        kernels.facet_transfer(self._sources.x, self.solid.x, surface.facet_nodes, facet,
+                               weight, node)
         return weight, node
 
     # -- checkpoint -----------------------------------------------------------------------
@@ -650,7 +658,7 @@ def _pulled_out(x, force, solid, coupling):
     the surface gives some) would drop a compressed cell and open a hole (measured: 2
     particles inside a block's corner cells at 3 km/s with the per-particle test).
     """
-    centre, _, _, normal = coupling.surface.geometry(solid.x)
+    centre, size, _, normal = coupling.surface.geometry(solid.x)
     if len(centre) == 0 or len(x) == 0:
         return np.zeros(len(x), dtype=bool)
     cells, vp_cell = np.unique(coupling._vp_cell, return_inverse=True)
@@ -660,7 +668,7 @@ def _pulled_out(x, force, solid, coupling):
     where = np.stack([np.bincount(vp_cell, weights=x[:, d], minlength=len(cells))
                       for d in range(x.shape[1])], axis=1) / count
     nearest = np.empty(len(cells), dtype=np.int64)
-    kernels.nearest_centre(np.ascontiguousarray(where), centre, nearest)
+    kernels.nearest_centre(np.ascontiguousarray(where), centre, float(size.max()), nearest)
     pulled = np.einsum("cd,cd->c", net, normal[nearest]) > 0.0
     return pulled[vp_cell]
 
