@@ -44,17 +44,18 @@ def test_nearest_centre_equals_the_scan(dim, jitter):
         assert np.array_equal(out, expected), bin_size
 
 
-def test_reached_cells_equals_the_scan():
-    """reached_cells (facets binned by centre): the largest eps of the facets whose
-    bounding sphere plus depth holds a node of each cell, as the scan over all facets
-    gives, for 500 facets of three eps levels over 2000 random triangles."""
+@pytest.mark.parametrize("facets", [900, 300], ids=["binned", "scanned"])
+def test_reached_cells_equals_the_scan(facets):
+    """reached_cells: the largest eps of the facets whose bounding sphere plus depth holds
+    a node of each cell, as a numpy scan over all facets gives, for 900 facets (binned)
+    and 300 (scanned) of three eps levels over 2000 random triangles; no facet, no eps."""
     rng = np.random.default_rng(5)
-    centre = _surface_centres(3, 25, rng, 0.2)[:500] * 1e-3
+    centre = _surface_centres(3, 30, rng, 0.2)[:facets] * 1e-3
     radius = rng.uniform(0.4e-3, 0.8e-3, len(centre))
     depth = rng.uniform(0.5e-3, 2e-3, len(centre))
     facet_eps = rng.integers(1, 4, len(centre))
-    x = np.column_stack([rng.uniform(-2e-3, 27e-3, 6000), rng.uniform(-4e-3, 1e-3, 6000),
-                         rng.uniform(-2e-3, 27e-3, 6000)])
+    x = np.column_stack([rng.uniform(-2e-3, 32e-3, 6000), rng.uniform(-4e-3, 1e-3, 6000),
+                         rng.uniform(-2e-3, 32e-3, 6000)])
     cells = np.arange(6000, dtype=np.int64).reshape(2000, 3)
     candidates = np.arange(2000, dtype=np.int64)
     out = np.empty(2000, dtype=np.int64)
@@ -64,6 +65,10 @@ def test_reached_cells_equals_the_scan():
     expected = np.where(reached, facet_eps[None, :], 0).max(axis=1)
     assert np.array_equal(out, expected)
     assert 0 < np.count_nonzero(expected) < len(expected)  # both kinds of cell are there
+    none = np.zeros(0)
+    kernels.reached_cells(x, cells, candidates, np.zeros((0, 3)), none, none,
+                          np.zeros(0, dtype=np.int64), out)
+    assert not out.any()
 
 
 def test_nearest_centre_of_coincident_centres_takes_the_first():

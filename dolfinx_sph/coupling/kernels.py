@@ -131,38 +131,54 @@ def cells_bounds(x, cells, lo, hi):
 
 
 @njit(cache=True)
+def _cell_within(x, cells, c, centre, f, reach2):
+    """True when a node of cell c lies within sqrt(reach2) of centre f (indices, not
+    rows: a row view per test would cost more than the test)."""
+    for a in range(cells.shape[1]):
+        r2 = 0.0
+        for d in range(x.shape[1]):
+            t = x[cells[c, a], d] - centre[f, d]
+            r2 += t * t
+        if r2 < reach2:
+            return True
+    return False
+
+
+@njit(cache=True)
 def reached_cells(x, cells, candidates, centre, radius, depth, facet_eps, cell_eps):
     """Largest eps over the active facets that reach each candidate cell (0: none).
 
     A facet reaches a cell when a node of the cell lies within ``depth`` of the facet's
     bounding sphere (centre, radius): every cell behind the facet down to the depth, and
-    the one touching it, are taken. The facets are binned by centre with bins of the
-    largest reach, so a node meets only the facets of the bins around it.
+    the one touching it, are taken. Beyond :data:`_ALL_CENTRES` facets they are binned by
+    centre with bins of the largest reach, and a cell meets only the facets of the bins
+    around its nodes.
     """
     nv = cells.shape[1]
-    if centre.shape[0] == 0:
+    count = centre.shape[0]
+    if count == 0:
         cell_eps[:] = 0
         return
     reach = radius + depth
-    grid = centre_grid(centre, reach.max())
+    binned = count > _ALL_CENTRES
+    # (one bin and no room when scanning: the same types either way)
+    grid = centre_grid(centre, reach.max() if binned else np.inf)
     point = np.zeros(3)
-    found = np.empty(centre.shape[0], dtype=np.int64)
+    found = np.empty(nv * count if binned else 0, dtype=np.int64)  # once per node
     for k in range(candidates.shape[0]):
         c = candidates[k]
-        best = 0
-        for a in range(nv):
-            for d in range(x.shape[1]):
-                point[d] = x[cells[c, a], d]
-            for m in range(grid_ring(grid, point, 1, found)):
-                f = found[m]
-                if facet_eps[f] <= best:
-                    continue
-                r2 = 0.0
+        near = count
+        if binned:
+            near = 0
+            for a in range(nv):
                 for d in range(x.shape[1]):
-                    t = point[d] - centre[f, d]
-                    r2 += t * t
-                if r2 < reach[f] * reach[f]:
-                    best = facet_eps[f]
+                    point[d] = x[cells[c, a], d]
+                near = grid_ring(grid, point, 1, found, near)
+        best = 0
+        for m in range(near):
+            f = found[m] if binned else m
+            if facet_eps[f] > best and _cell_within(x, cells, c, centre, f, reach[f] ** 2):
+                best = facet_eps[f]
         cell_eps[k] = best
 
 
@@ -424,15 +440,15 @@ def centre_grid(centre, bin_size):
 
 
 @njit(cache=True)
-def grid_ring(grid, point, ring, found):
+def grid_ring(grid, point, ring, found, start):
     """The points in the bins ``ring`` bins or fewer (per axis) from the bin of point
-    (clamped into the grid), written to found[:count]; returns count. point: (3,) with
-    zeros past the dimension; found: room for every point of the grid."""
+    (clamped into the grid), written to found[start:count]; returns count. point: (3,)
+    with zeros past the dimension; found: room for them."""
     lo, n, size, keys, starts, order = grid
     home = np.empty(3, dtype=np.int64)
     for d in range(3):
         home[d] = min(max(int(math.floor((point[d] - lo[d]) / size)), 0), n[d] - 1)
-    count = 0
+    count = start
     for i0 in range(max(home[0] - ring, 0), min(home[0] + ring, n[0] - 1) + 1):
         for i1 in range(max(home[1] - ring, 0), min(home[1] + ring, n[1] - 1) + 1):
             for i2 in range(max(home[2] - ring, 0), min(home[2] + ring, n[2] - 1) + 1):
@@ -489,15 +505,16 @@ def nearest_centre(points, centre, bin_size, out):
             point[d] = points[i, d]
         best, best_r2 = -1, np.inf
         ring = 0
+        looked = 0  # bins looked up so far for this point
         while True:
-            if (2 * ring + 1) ** spread >= count:
-                # a point far from the surface: its rings would hold more bins than
-                # there are centres
+            looked += (2 * ring + 1) ** spread
+            if looked > count:
+                # a point far from the surface: its rings would cost more than a scan
                 scan_nearest_centre(points[i:i + 1], centre, out[i:i + 1])
                 best = out[i]
                 break
             # rings are searched whole again (a few bins; no bookkeeping of the inner ones)
-            for m in range(grid_ring(grid, point, ring, found)):
+            for m in range(grid_ring(grid, point, ring, found, 0)):
                 f = found[m]
                 r2 = 0.0
                 for d in range(dim):
