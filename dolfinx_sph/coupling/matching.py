@@ -164,6 +164,8 @@ class MatchingDegreeCoupling:
         self._simplices = kernels.CELL_SIMPLICES[solid.cell_name]
         self._groups = []
         self._vp_cell = np.zeros(0, dtype=np.int64)
+        # each virtual particle's nearest active facet: its h, and its transfer point
+        self._vp_facet = np.zeros(0, dtype=np.int64)
         self._vp_v = np.zeros((0, self.dim))
         self._sources = None
         # MPI: route of this step's copies and the copies this rank received
@@ -171,7 +173,6 @@ class MatchingDegreeCoupling:
         self._kinematic_route = None
         self._kinematic_v = None
         self._received = None
-        self._centre = None
         self._f_nodes = np.zeros_like(solid.x)
         #: Pair work given to this rank's cells so far, J (per metre in 2-D).
         self.absorbed_energy = 0.0
@@ -318,9 +319,8 @@ class MatchingDegreeCoupling:
         self._sources = None
         self._active = active
         self._facet_eps = eps
-        self._centre, self._size = centre, size
         if len(active) == 0:
-            self._vp_cell = np.zeros(0, dtype=np.int64)
+            self._vp_cell = self._vp_facet = np.zeros(0, dtype=np.int64)
             self._vp_v = np.zeros((0, self.dim))
             return None
         depth = KAPPA * h_mean[active]
@@ -353,19 +353,14 @@ class MatchingDegreeCoupling:
         # real particle whose neighbours on the two sides of the interface have different
         # h loses the zeroth-order consistency of its kernel sum (a net force in a uniform
         # stress; measured R = 0.076 at L/dx = 0.5 with h = eta x sub-cell size)
-        facet = self._nearest_active(x, centre, size)
+        nearest = np.empty(n, dtype=np.int64)
+        kernels.nearest_centre(x, np.ascontiguousarray(centre[active]),
+                               float(size[active].max()), nearest)
+        facet = self._vp_facet = active[nearest]
         self._sources = Sources(x, v, solid.cell_mass[cell] * weight, st.rho[cell],
                                 h_mean[facet], st.c[cell], st.p[cell] + solid.q[cell],
                                 st.S[cell], **self._gate(centre[facet], normal[facet]))
         return self._sources
-
-    def _nearest_active(self, points, centre, size):
-        """The nearest active facet (by centre) of each point."""
-        active = self._active
-        nearest = np.empty(len(points), dtype=np.int64)
-        kernels.nearest_centre(points, np.ascontiguousarray(centre[active]),
-                               float(size[active].max()), nearest)
-        return active[nearest]
 
     def _gate(self, face, normal):
         """Sources options: the kernel-sum consistency, and the contact gate (contact
@@ -520,6 +515,7 @@ class MatchingDegreeCoupling:
         self._groups = [(sel, N, dN, int(st)) for (sel, N, dN, _), st in zip(groups, starts)]
         s = self._sources
         self._vp_cell, self._vp_v = self._vp_cell[keep], self._vp_v[keep]
+        self._vp_facet = self._vp_facet[keep]
         gate = self._gate(None if s.face is None else s.face[keep],
                           None if s.normal is None else s.normal[keep])
         self._sources = Sources(s.x[keep], s.v[keep], s.m[keep], s.rho[keep], s.h[keep],
@@ -603,9 +599,8 @@ class MatchingDegreeCoupling:
         slots = np.arange(num_facets * nfv, dtype=np.int64).reshape(num_facets, nfv)
         n = len(self._vp_cell)
         weight, slot = np.empty((n, nfv)), np.empty((n, nfv), dtype=np.int64)
-        facet = self._nearest_active(self._sources.x, self._centre, self._size)
-        kernels.facet_transfer(self._sources.x, coords.reshape(-1, dim), slots, facet, weight,
-                               slot)
+        kernels.facet_transfer(self._sources.x, coords.reshape(-1, dim), slots,
+                               self._vp_facet, weight, slot)
         # the slip of the virtual particles against their transfer points (absorb_energy)
         v_facets = surface.facet_coordinates(self.solid.v).reshape(-1, dim)
         self._moved_force = (force, weight, slot,
@@ -623,13 +618,11 @@ class MatchingDegreeCoupling:
         """Facet-node weights and nodes of each virtual particle's transfer point (its
         projection on the nearest active coupling facet)."""
         surface = self.surface
-        centre, size, _, _ = surface.geometry(self.solid.x)
         nfv = surface.facet_nodes.shape[1]
         n = len(self._vp_cell)
         weight, node = np.empty((n, nfv)), np.empty((n, nfv), dtype=np.int64)
-        facet = self._nearest_active(self._sources.x, centre, size)
-        kernels.facet_transfer(self._sources.x, self.solid.x, surface.facet_nodes, facet,
-                               weight, node)
+        kernels.facet_transfer(self._sources.x, self.solid.x, surface.facet_nodes,
+                               self._vp_facet, weight, node)
         return weight, node
 
     # -- checkpoint -----------------------------------------------------------------------
