@@ -24,12 +24,14 @@ coupling shares per method.
 
 ``--hourglass-stiffness Q`` runs the Hertz case alone with the FE bodies' stiffness
 hourglass control (``ExplicitSolid(hourglass=0, hourglass_stiffness=Q)``) and writes
-``coupling_hertz_stiffness.csv`` and its PNG.
+``coupling_hertz_stiffness.csv`` and its PNG; ``--hourglass-stiffness elastic`` the same
+with the control from the elastic moduli, ``coupling_hertz_elastic.csv``.
 
 Run (serially, as the published figures were):
     /usr/bin/python3 benchmarks/coupling_accuracy.py            # about 10 minutes
     /usr/bin/python3 benchmarks/coupling_accuracy.py --quick    # two resolutions, a minute
     /usr/bin/python3 benchmarks/coupling_accuracy.py --hourglass-stiffness 0.1
+    /usr/bin/python3 benchmarks/coupling_accuracy.py --hourglass-stiffness elastic
 """
 
 import argparse
@@ -41,7 +43,8 @@ import time
 import numba
 from mpi4py import MPI
 
-from report import case_hertz, machine, plot_case, summarise_case, transmission_row, write_csv
+from report import (case_hertz, hourglass_stiffness_arg, machine, plot_case, summarise_case,
+                    transmission_row, write_csv)
 
 from dolfinx_sph.coupling.problems import HOLD, RAMP, transmission
 
@@ -83,6 +86,10 @@ def hertz_case(resolutions, hourglass_stiffness=0.0):
     case = case_hertz(resolutions, hourglass_stiffness=hourglass_stiffness)
     for row in case["rows"]:
         _echo("hertz", row, "t_c_error")
+    if hourglass_stiffness == "elastic":
+        return {**case, "name": "coupling_hertz_elastic",
+                "title": "Hertz impact at 30 m/s, elastic stiffness hourglass control: "
+                         "contact time and peak force against wall time"}
     if hourglass_stiffness:
         return {**case, "name": "coupling_hertz_stiffness",
                 "title": "Hertz impact at 30 m/s, stiffness hourglass control "
@@ -101,10 +108,11 @@ def _echo(case, row, key):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="two resolutions per method")
-    parser.add_argument("--hourglass-stiffness", type=float, default=0.0,
+    parser.add_argument("--hourglass-stiffness", type=hourglass_stiffness_arg, default=0.0,
                         help="only the Hertz case, its FE bodies with the stiffness hourglass "
-                             "control of this coefficient in place of the viscous one "
-                             "(coupling_hertz_stiffness.csv, .png)")
+                             "control of this coefficient ('elastic': from the elastic "
+                             "moduli) in place of the viscous one "
+                             "(coupling_hertz_stiffness.csv or coupling_hertz_elastic.csv)")
     parser.add_argument("--output", default=os.path.join(os.path.dirname(__file__),
                                                          os.pardir, "docs", "report"))
     args = parser.parse_args(argv)

@@ -23,6 +23,8 @@ import json
 
 import numpy as np
 
+from report import hourglass_stiffness_arg
+
 from dolfinx_sph.coupling.problems import HERTZ_RADIUS, hertz_impact, solver_particles
 from dolfinx_sph.fe.solid import DEFAULT_HOURGLASS
 
@@ -84,8 +86,8 @@ def main(argv=None):
     parser.add_argument("--ratio", type=float, default=1.0, help="block cell / spacing")
     parser.add_argument("--hourglass", type=float, default=DEFAULT_HOURGLASS,
                         help="the block's viscous hourglass coefficient")
-    parser.add_argument("--hourglass-stiffness", type=float, default=0.0,
-                        help="the block's stiffness hourglass coefficient")
+    parser.add_argument("--hourglass-stiffness", type=hourglass_stiffness_arg, default=0.0,
+                        help="the block's stiffness hourglass coefficient, or 'elastic'")
     parser.add_argument("--runs", nargs="+", default=["cell", "particles"],
                         choices=["cell", "particles", "plain-hybrid", "master-slave"],
                         help="virtual stresses of the matching coupling, or a baseline")

@@ -549,11 +549,16 @@ def coupling_share(timings):
     return timings["coupling"] / total if total > 0.0 else 0.0
 
 
+def hourglass_stiffness_arg(text):
+    """The command-line form of ``ExplicitSolid(hourglass_stiffness=)``: 'elastic' or Q_s."""
+    return text if text == "elastic" else float(text)
+
+
 def case_hertz(resolutions, *, hourglass_stiffness=0.0):
     """Every method of ``coupling.problems.hertz_impact`` at each resolution (particles,
     or FE ball cells, across the diameter; the FE ball needs a multiple of 4).
-    hourglass_stiffness > 0: the FE bodies' stiffness hourglass control with that
-    coefficient in place of the viscous one."""
+    hourglass_stiffness ("elastic" or Q_s > 0): the FE bodies' stiffness hourglass
+    control in place of the viscous one."""
     hourglass = ({"hourglass": 0.0, "hourglass_stiffness": hourglass_stiffness}
                  if hourglass_stiffness else {})
     for method, options in HERTZ_RUNS.values():  # the numba compilations, untimed

@@ -350,12 +350,82 @@ def test_stiffness_hourglass_control_at_its_cap_keeps_the_step_stable(cell, reco
     assert total.max() < 1.3
 
 
+#: Free-free beam: first root of cos(bL) cosh(bL) = 1 and its mode's sinh/sin weight.
+FREE_FREE_ROOT = 4.730040745
+FREE_FREE_SIGMA = ((np.cosh(FREE_FREE_ROOT) - np.cos(FREE_FREE_ROOT))
+                   / (np.sinh(FREE_FREE_ROOT) - np.sin(FREE_FREE_ROOT)))
+
+
+def free_free_beam_frequency_error(cell, hourglass_stiffness):
+    """A free-free beam of length 0.2 m and thickness L/40, two cells thick (square cells),
+    started in its first Euler-Bernoulli bending mode (v_y = phi(x), v_x = -y phi'(x)),
+    no hourglass viscosity, for one period: the relative error of its measured angular
+    frequency against omega_1 = (b L)^2 sqrt(M I / (rho A L^4)), M = E (3-D) or
+    E / (1 - nu^2) (plane strain). The period comes from the first two zero crossings of the modal velocity
+    (the mass-weighted projection on phi, which filters the other modes)."""
+    length, n, layers = 0.2, 80, 2
+    thickness = length / n * layers
+    if cell in CELLS_2D:
+        mesh = dolfinx.mesh.create_rectangle(MPI.COMM_WORLD, [[0, 0], [length, thickness]],
+                                             [n, layers], cell)
+        modulus = E / (1 - NU**2)
+    else:
+        mesh = dolfinx.mesh.create_box(MPI.COMM_WORLD, [[0, 0, 0],
+                                                        [length, thickness, thickness]],
+                                       [n, layers, layers], cell)
+        modulus = E
+    omega = FREE_FREE_ROOT**2 * np.sqrt(modulus * thickness**2 / 12 / (RHO * length**4))
+    solid = ExplicitSolid(mesh, elastic(RHO, E, NU), bulk_viscosity=(0.0, 0.0), hourglass=0.0,
+                          hourglass_stiffness=hourglass_stiffness)
+    s = FREE_FREE_ROOT * solid.x[:, 0] / length
+    phi = np.cosh(s) + np.cos(s) - FREE_FREE_SIGMA * (np.sinh(s) + np.sin(s))
+    slope = FREE_FREE_ROOT / length * (np.sinh(s) - np.sin(s)
+                                       - FREE_FREE_SIGMA * (np.cosh(s) + np.cos(s)))
+    solid.v[:, 1] = phi
+    solid.v[:, 0] = -(solid.x[:, 1] - thickness / 2) * slope
+    owned = solid.num_owned_nodes
+    weight = solid.mass[:owned] * phi[:owned]
+    rows = []
+    Simulation(solid=solid, cfl=0.9).run(2.0 * np.pi / omega, callback=lambda sim: rows.append(
+        (sim.solid.t, sim.solid.comm.allreduce(float(weight @ sim.solid.v[:owned, 1])))))
+    t, modal = np.array(rows).T
+    crossing = np.flatnonzero(np.sign(modal[1:]) != np.sign(modal[:-1]))
+    assert len(crossing) >= 2, "the modal velocity did not change sign twice"
+    t0, t1 = (t[i] - modal[i] * (t[i + 1] - t[i]) / (modal[i + 1] - modal[i])
+              for i in crossing[:2])
+    return np.pi / (t1 - t0) / omega - 1.0
+
+
+@pytest.mark.parametrize("cell", [dolfinx.mesh.CellType.quadrilateral,
+                                  dolfinx.mesh.CellType.hexahedron])
+def test_elastic_hourglass_stiffness_bends_a_beam_two_cells_thick(cell, record_property):
+    """hourglass_stiffness="elastic" gives the bending modes of rectangular cells the
+    energy of their linear normal strain: a beam two cells thick rings at its
+    Euler-Bernoulli frequency to 1.5 % (measured -0.33 % in plane strain, where Timoshenko's
+    shear and rotary inertia account for about -0.3 %, and +0.72 % in 3-D, where the
+    cells' Poisson contraction across the width, a linear eps_zz in the mode u_z = q eta
+    zeta, costs the free beam nothing but is stiffened too). Without stiffness the cells'
+    centres see three quarters of the bending stiffness (-13.7 % in both); the coefficient
+    0.1 is recorded beside them (its error depends on nu and the dimension)."""
+    error = free_free_beam_frequency_error(cell, "elastic")
+    record_property("frequency_error", error)
+    assert abs(error) < 0.015
+    unstabilised = free_free_beam_frequency_error(cell, 0.0)
+    record_property("frequency_error_without_stiffness", unstabilised)
+    assert unstabilised < -0.12
+    record_property("frequency_error_coefficient_0.1", free_free_beam_frequency_error(cell, 0.1))
+
+
 def test_stiffness_hourglass_control_bad_input():
     mesh = bar_mesh(MPI.COMM_WORLD, dolfinx.mesh.CellType.quadrilateral, 1e-2, 2, nw=2)
     with pytest.raises(ValueError, match="hourglass_stiffness"):
         ExplicitSolid(mesh, elastic(RHO, E, NU), hourglass_stiffness=0.5)
-    with pytest.raises(ValueError, match="backend='numba'"):
-        ExplicitSolid(mesh, elastic(RHO, E, NU), hourglass_stiffness=0.1, backend="ufl")
+    with pytest.raises(ValueError, match="use 'elastic' or a coefficient"):
+        ExplicitSolid(mesh, elastic(RHO, E, NU), hourglass_stiffness="elastc")
+    for stiffness in (0.1, "elastic"):
+        with pytest.raises(ValueError, match="backend='numba'"):
+            ExplicitSolid(mesh, elastic(RHO, E, NU), hourglass_stiffness=stiffness,
+                          backend="ufl")
 
 
 def impact_run(comm, steps):

@@ -17,7 +17,7 @@ import numpy as np
 
 from dolfinx_sph.materials import (eos_pressure_sound_speed, longitudinal_wave_speed,
                                    update_point)
-from dolfinx_sph.materials.layout import FAILURE_NONE, KIND_FAILURE
+from dolfinx_sph.materials.layout import FAILURE_NONE, KIND_FAILURE, P_G
 
 
 def reference_gradients(cell_name):
@@ -204,9 +204,9 @@ def cell_kernels(cell_name):
         linear velocity field, so rigid motion and uniform strain feel no hourglass force.
         Per mode and direction the viscous generalised force is coefficient q' (q' =
         gamma . v), whose work the drift accounts from f_hg. Where ``state`` has rows the
-        cell's stored stiffness force first takes the step's hourglass displacement d =
-        gamma . (x - x_old): state += stiffness d, storing (state_old + stiffness d / 2) d
-        (stiffness 0 only reads it). The displacement, not dt v, keeps the stored force and
+        cell's stored stiffness force of direction i first takes the step's hourglass
+        displacement d = gamma . (x_i - x_old_i): state += stiffness[i] d, storing
+        (state_old + stiffness[i] d / 2) d (zero stiffness only reads it). The displacement, not dt v, keeps the stored force and
         energy those of the geometry when a contact moves nodes or velocities after the
         drift. The force has the sign convention of the internal force (a = (f_ext - f) /
         m).
@@ -235,12 +235,12 @@ def cell_kernels(cell_name):
                 for a in range(NV):
                     local_force[a, i] += qh * gamma[a]
                 if stiff:
-                    if stiffness > 0.0:
+                    if stiffness[i] > 0.0:
                         moved = 0.0
                         for a in range(NV):
                             moved += gamma[a] * (x[nodes[a], i] - x_old[nodes[a], i])
-                        stored += (state[cell, m, i] + 0.5 * stiffness * moved) * moved
-                        state[cell, m, i] += stiffness * moved
+                        stored += (state[cell, m, i] + 0.5 * stiffness[i] * moved) * moved
+                        state[cell, m, i] += stiffness[i] * moved
                     held = state[cell, m, i]
                     for a in range(NV):
                         f[nodes[a], i] += held * gamma[a]
@@ -254,7 +254,7 @@ def cell_kernels(cell_name):
     def force_scratch():
         """Per-cell work arrays of the force kernels, allocated once per call."""
         return (np.empty((GDIM, GDIM)), np.empty((GDIM, GDIM)), np.empty((NV, GDIM)),
-                np.empty(NV), np.empty(GDIM), np.empty((NV, GDIM)))
+                np.empty(NV), np.empty(GDIM), np.empty((NV, GDIM)), np.zeros(GDIM))
 
     @kernel
     def signed_volumes(x, cells):
@@ -287,16 +287,39 @@ def cell_kernels(cell_name):
         return hourglass * HOURGLASS_SCALE * rho * c_long * vol ** EXPONENT
 
     @kernel
-    def hourglass_stiffness(stiffness, rho, c_long, vol, b):
-        """Hourglass stiffness of one cell, N/m (2-D: N/m per unit thickness):
-        Q_s rho c^2 V sum_a |grad N_a|^2 / n_v. A free cube of side l: 3 Q_s rho c^2 l / 16,
-        and its hourglass modes oscillate at omega = sqrt(12 Q_s) c / l (a square:
-        sqrt(8 Q_s) c / l)."""
+    def hourglass_stiffness(factor, elastic, shear_modulus, rho, c_bulk, c_long, vol, b, k):
+        """Hourglass stiffness of one cell per direction, k[i] in N/m (2-D: per unit
+        thickness).
+
+        ``elastic``: k_i = M V sum_a (dN_a/dx_i)^2 / (3 n_v), M the beam modulus of the
+        cell's elastic moduli (E in 3-D, E / (1 - nu^2) in plane strain). A rectangular
+        cell's mode u_i = q h (h = +-1 at its vertices) then stores M / 2 int eps_ii^2 dV,
+        the energy of the linear normal strain it carries in pure bending, so a beam one or
+        two cells thick bends with its Euler-Bernoulli stiffness; the mode's parasitic shear
+        (what locks a fully integrated cell) stays out. Otherwise k_i = Q_s rho c^2 V
+        sum_a |grad N_a|^2 / n_v for every i with Q_s = ``factor``: a free cube of side l
+        gets 3 Q_s rho c^2 l / 16, and its modes oscillate at omega = sqrt(12 Q_s) c / l
+        (a square: sqrt(8 Q_s) c / l).
+        """
+        if elastic:
+            bulk = rho * c_bulk * c_bulk
+            g = shear_modulus
+            if GDIM == 3:
+                modulus = 9.0 * bulk * g / (3.0 * bulk + g) if g > 0.0 else 0.0
+            else:
+                modulus = 4.0 * g * (bulk + g / 3.0) / (bulk + 4.0 * g / 3.0) if g > 0.0 else 0.0
+            for i in range(GDIM):
+                s = 0.0
+                for a in range(NV):
+                    s += b[a, i] * b[a, i]
+                k[i] = modulus * vol * s / (3.0 * NV)
+            return
         s = 0.0
         for a in range(NV):
             for i in range(GDIM):
                 s += b[a, i] * b[a, i]
-        return stiffness * rho * c_long * c_long * vol * s / NV
+        for i in range(GDIM):
+            k[i] = factor * rho * c_long * c_long * vol * s / NV
 
     @kernel
     def hourglass_coefficients(hourglass, params, kinds, mat, rho, c, volume):
@@ -343,7 +366,7 @@ def cell_kernels(cell_name):
             f: Nodal force (num_nodes, gdim), added to.
             f_hg: Nodal hourglass force, added to (its work is accounted separately).
         """
-        J, Jinv, b, gamma, hx, local_force = force_scratch()
+        J, Jinv, b, gamma, hx, local_force, stiffness = force_scratch()
         viscous = hourglass_coefficient.shape[0] > 0
         hourglass = NMODE > 0 and (viscous or hourglass_state.shape[0] > 0)
         for c in range(cells.shape[0]):
@@ -355,13 +378,13 @@ def cell_kernels(cell_name):
             add_stress_divergence(nodes, b, vol, S, c, pressure[c], f)
             if hourglass:
                 add_hourglass(x, x, v, nodes, b, hourglass_coefficient[c] if viscous else 0.0,
-                              0.0, hourglass_state, c, f, f_hg, gamma, hx, local_force)
+                              stiffness, hourglass_state, c, f, f_hg, gamma, hx, local_force)
 
     @kernel
     def cell_pass(x_old, x, v, cells, orientation, volume, cell_mass, params, kinds, mat, rho,
                   e, S, p, c, eps_p, T, damage, burn, q, L, eroded, bulk_quad, bulk_lin,
-                  hourglass, hourglass_stiffness_factor, hourglass_state, dt,
-                  energy_dependent_eos, compute_force, f, f_hg):
+                  hourglass, hourglass_stiffness_factor, hourglass_elastic, hourglass_state,
+                  dt, energy_dependent_eos, compute_force, f, f_hg):
         """One fused pass over the cells: kinematics, constitutive update, next force.
 
         Per cell: the velocity gradient at the mid-step geometry (x_old + x) / 2, the volume
@@ -369,15 +392,16 @@ def cell_kernels(cell_name):
         material update, erosion of failed cells, the cell's stable step, then (if
         ``compute_force``) the internal and hourglass forces at the new state, which the
         next step uses. ``hourglass_state`` (rows: the stiffness control is on, with
-        :func:`hourglass_stiffness` factor ``hourglass_stiffness_factor``) advances by the
-        step's hourglass displacement.
+        :func:`hourglass_stiffness` factor ``hourglass_stiffness_factor``, or from the
+        elastic moduli where ``hourglass_elastic``) advances by the step's hourglass
+        displacement.
 
         Returns:
             (num_inverted, first_inverted, internal_energy_before, eroded_energy,
              num_eroded, dt_stable, hourglass_stored), dt_stable before any CFL factor,
             hourglass_stored the energy the stiffness hourglass control stored this step.
         """
-        J, Jinv, b, gamma, hx, local_force = force_scratch()
+        J, Jinv, b, gamma, hx, local_force, stiffness = force_scratch()
         Q = np.empty((3, 3))
         Dd = np.empty((3, 3))
         St = np.empty((3, 3))
@@ -452,11 +476,13 @@ def cell_kernels(cell_name):
             if compute_force:
                 add_stress_divergence(nodes, b, vol, S, cell, p[cell] + qc, f)
                 if with_hourglass:
-                    k = hourglass_stiffness(hourglass_stiffness_factor, rho[cell], c_long,
-                                            vol, b) if stiff else 0.0
+                    if stiff:
+                        hourglass_stiffness(hourglass_stiffness_factor, hourglass_elastic,
+                                            params[m, P_G], rho[cell], c[cell], c_long, vol,
+                                            b, stiffness)
                     hourglass_stored += add_hourglass(
                         x, x_old, v, nodes, b,
-                        hourglass_coefficient(hourglass, rho[cell], c_long, vol), k,
+                        hourglass_coefficient(hourglass, rho[cell], c_long, vol), stiffness,
                         hourglass_state, cell, f, f_hg, gamma, hx, local_force)
         return (inverted, first_inverted, internal_before, eroded_energy, num_eroded,
                 dt_stable, hourglass_stored)

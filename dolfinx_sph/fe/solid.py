@@ -65,10 +65,12 @@ class ExplicitSolid:
             (then ``cell_tags`` is required).
         cell_tags: Cell meshtags selecting the material of each cell.
         hourglass: Viscous hourglass coefficient for quads/hexes (0 disables it).
-        hourglass_stiffness: Stiffness hourglass coefficient Q_s for quads/hexes, in
-            [0, MAX_HOURGLASS_STIFFNESS] (0, the default: none). The modes then store
-            their energy instead of dissipating it, for slow loads at a few nodes (a
-            contact patch a cell or two wide); numba backend only (docs/fe.md).
+        hourglass_stiffness: Stiffness hourglass control for quads/hexes: a coefficient
+            Q_s in [0, MAX_HOURGLASS_STIFFNESS] (0, the default: none), or "elastic", a
+            stiffness from each cell's elastic moduli with no free coefficient, exact for
+            the bending of rectangular cells. The modes then store their energy instead
+            of dissipating it, for slow loads at a few nodes (a contact patch a cell or two
+            wide) and bending a few cells thick; numba backend only (docs/fe.md).
         bulk_viscosity: (quadratic, linear) artificial bulk viscosity coefficients.
         backend: "numba" (fast kernels) or "ufl" (DOLFINx assembly of
             ``inner(sigma, grad(w)) * dx``, the reference path users extend).
@@ -81,9 +83,13 @@ class ExplicitSolid:
             raise ValueError(f"backend must be 'numba' or 'ufl', got {backend!r}")
         if hourglass < 0:
             raise ValueError(f"hourglass coefficient must be >= 0, got {hourglass}")
-        if not 0.0 <= hourglass_stiffness <= MAX_HOURGLASS_STIFFNESS:
-            raise ValueError(f"hourglass_stiffness = {hourglass_stiffness}: use a coefficient "
-                             f"in [0, {MAX_HOURGLASS_STIFFNESS}] (0.05-0.1 is typical)")
+        elastic_hourglass = isinstance(hourglass_stiffness, str) and \
+            hourglass_stiffness == "elastic"
+        if not elastic_hourglass and not (isinstance(hourglass_stiffness, (int, float)) and
+                                          0.0 <= hourglass_stiffness <= MAX_HOURGLASS_STIFFNESS):
+            raise ValueError(f"hourglass_stiffness = {hourglass_stiffness!r}: use 'elastic' or "
+                             f"a coefficient in [0, {MAX_HOURGLASS_STIFFNESS}] (0.05-0.1 is "
+                             "typical)")
         if hourglass_stiffness and backend != "numba":
             raise ValueError("hourglass_stiffness needs backend='numba' (the UFL force path "
                              "does not advance the stored hourglass forces)")
@@ -117,7 +123,9 @@ class ExplicitSolid:
         self.kernels = kernels.cell_kernels(self.cell_name)
         has_modes = self.cell_name in ("quadrilateral", "hexahedron")
         self.hourglass = float(hourglass) if has_modes else 0.0
-        self.hourglass_stiffness = float(hourglass_stiffness) if has_modes else 0.0
+        self.hourglass_stiffness = (0.0 if not has_modes else hourglass_stiffness
+                                    if elastic_hourglass else float(hourglass_stiffness))
+        self._hourglass_elastic = has_modes and elastic_hourglass
         # the stored stiffness force of each cell's modes (no rows: no stiffness control)
         modes = kernels.hourglass_base_vectors(self.cell_name).shape[0]
         self._hourglass_state = np.zeros(
@@ -457,7 +465,9 @@ class ExplicitSolid:
                 self._x_old, self.x, self.v, self.cells, self._orientation, self.volume,
                 self.cell_mass, self.table.params, self.table.kinds, st.mat, st.rho, st.e, st.S,
                 st.p, st.c, st.eps_p, st.T, st.damage, st.burn, self.q, self.L, self.eroded,
-                quad, lin, self.hourglass, self.hourglass_stiffness, self._hourglass_state, dt,
+                quad, lin, self.hourglass,
+                0.0 if self._hourglass_elastic else self.hourglass_stiffness,
+                self._hourglass_elastic, self._hourglass_state, dt,
                 self._energy_dependent_eos, compute_force, self.f_int, self._f_hourglass)
         if num_eroded:
             self._e_eroded += eroded_energy
