@@ -278,14 +278,24 @@ def run(method, args, comm):
     return summary
 
 
+def velocity_times(history):
+    """The instants of the recorded velocities and momenta: a step's record holds the
+    leapfrog's mid-step velocities, so it belongs to the step's midpoint (the first
+    record, the initial state, to t = 0). Their spacing is the kick interval (dt_prev +
+    dt) / 2, the interval a momentum change accrued over."""
+    t = history[:, 0]
+    return np.concatenate([t[:1], 0.5 * (t[1:] + t[:-1])])
+
+
 def interface_force(history):
-    """Interface force from the target's momentum: (t, F_y) at the step midpoints."""
-    t, force = rate(history[:, 0], history[:, 3])
-    return t, force
+    """Interface force from the target's momentum: (t, F_y) between its samples. (Over
+    the record's own times a step whose length changes, as the last one cut to t_end,
+    would get the impulse of its kick interval over its shorter step.)"""
+    return rate(velocity_times(history), history[:, 3])
 
 
 def summarise(scene, history, wall):
-    t = history[:, 0]
+    t = velocity_times(history)
     tf, force = interface_force(history)
     steps = scene.sim.step_count
     return {
@@ -294,7 +304,7 @@ def summarise(scene, history, wall):
         "cell_size": scene.cell, "particle_spacing": scene.dx if scene.particles else None,
         "particles": int(scene.particles.ps.n_owned) if scene.particles else 0,
         "cells": int(scene.solid.num_cells) if scene.solid else 0,
-        "t_end": float(t[-1]), "steps": steps, "wall_time": wall,
+        "t_end": float(history[-1, 0]), "steps": steps, "wall_time": wall,
         "time_per_step": wall / max(steps, 1),
         "v_ball_end": float(history[-1, 1]), "v_target_end": float(history[-1, 2]),
         "peak_force": float(np.max(np.abs(force))),
