@@ -79,6 +79,10 @@ def parse_args(argv=None):
     parser.add_argument("--virtual-stress", choices=("cell", "particles"), default="cell",
                         help="stress on the matching and plain hybrid virtual particles "
                              "(docs/coupling.md, \"Choices\")")
+    parser.add_argument("--push-back", action="store_true",
+                        help="matching and plain hybrid: a MasterSlaveCoupling on the same "
+                             "facets besides, which moves any particle found inside a cell "
+                             "back to the surface (docs/impact_sphere.md)")
     args = parser.parse_args(argv)
     cells, ratio, t_end = (QUICK if args.quick else FULL)[args.dim]
     args.resolution = args.resolution or cells
@@ -94,7 +98,8 @@ def parse_args(argv=None):
 class Scene:
     """The parts of one method's run and the probes that read them."""
 
-    def __init__(self, method, dim, resolution, ratio, comm, *, virtual_stress="cell"):
+    def __init__(self, method, dim, resolution, ratio, comm, *, virtual_stress="cell",
+                 push_back=False):
         self.method, self.dim = method, dim
         self.material = al6061_t6()
         self.cell = 2.0 * RADIUS / resolution
@@ -150,6 +155,9 @@ class Scene:
                     "mode": "contact", "virtual_stress": virtual_stress}
                 couplings = [kind(self.solid, self.particles, self.tags, IMPACT_FACE,
                                   **options)]
+                if push_back and method != "master-slave":
+                    couplings.append(MasterSlaveCoupling(self.solid, self.particles,
+                                                         self.tags, IMPACT_FACE))
         self.couplings = couplings
         self.sim = Simulation(solid=self.solid, particles=self.particles, couplings=couplings)
         self._choose_probes()
@@ -223,7 +231,7 @@ class Scene:
 def run(method, args, comm):
     """One method's run; returns its summary dict."""
     scene = Scene(method, args.dim, args.resolution, args.ratio, comm,
-                  virtual_stress=args.virtual_stress)
+                  virtual_stress=args.virtual_stress, push_back=args.push_back)
     folder = os.path.join(args.output, f"{args.dim}d", method)
     os.makedirs(folder, exist_ok=True)
     mesh_out = XDMFOutput(scene.solid, os.path.join(folder, "mesh.xdmf"),

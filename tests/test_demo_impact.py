@@ -94,3 +94,30 @@ def test_particles_stress_first_contact_is_smooth_only_with_the_blend(tmp_path, 
     assert blended["hf_force"] < 0.12
     assert blended["max_penetrations"] == 0 and blended["finite"]
     assert at_once["hf_velocity"] > 0.1
+
+
+@serial
+def test_push_back_keeps_the_crater_lip_free_of_particles(tmp_path, record_property):
+    """The full 2-D run to 10 us: ball particles sliding over the crater's lip ride on its
+    crest node, and the matching coupling alone leaves up to four just inside the cells
+    (from 8.2 us; recorded, not asserted). With --push-back (a MasterSlaveCoupling on the
+    same facets) none is inside at any step, and the contact stays that of the matching
+    run: the impulse given to the target within 1e-4 (measured 2e-6), the face's
+    velocity within 1 % (0.35 %), the energy kept to 0.1 %. (The ball's lowest particle,
+    one particle, differs by 2.7 %.)"""
+    demo = load_script("demos", "impact_sphere")
+    runs, momentum = {}, {}
+    for extra in ([], ["--push-back"]):
+        folder = tmp_path / str(bool(extra))
+        (runs[bool(extra)],) = demo.main(["--method", "matching", "--t-end", "1e-5",
+                                          "--output", str(folder), *extra])
+        history = np.loadtxt(folder / "2d" / "matching" / "history.csv", delimiter=",",
+                             skiprows=1)
+        momentum[bool(extra)] = history[-1, 3]
+    alone, pushed = runs[False], runs[True]
+    record_property("penetrations_without_push_back", alone["max_penetrations"])
+    record_property("impulse_difference", momentum[True] / momentum[False] - 1.0)
+    assert pushed["max_penetrations"] == 0 and pushed["finite"]
+    assert momentum[True] == pytest.approx(momentum[False], rel=1e-4)
+    assert pushed["v_target_end"] == pytest.approx(alone["v_target_end"], rel=0.01)
+    assert pushed["energy_error"] < 1e-3
