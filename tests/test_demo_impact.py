@@ -74,7 +74,8 @@ def test_refuses_to_run_under_mpi():
 
 
 @serial
-def test_particles_stress_first_contact_is_smooth_only_with_the_blend(tmp_path, monkeypatch):
+def test_particles_stress_first_contact_is_smooth_only_with_the_blend(tmp_path, monkeypatch,
+                                                                     record_property):
     """The quick 2-D seed impact with the particles' stress on the virtual particles. It
     blends in over three wave transits of each newly active cell, so the first contact of
     the 500 m/s ball on nodes that have not moved yet stays smooth: the high-frequency
@@ -90,6 +91,9 @@ def test_particles_stress_first_contact_is_smooth_only_with_the_blend(tmp_path, 
         (runs[transits],) = demo.main(["--quick", "--method", "matching", "--virtual-stress",
                                        "particles", "--output", str(tmp_path / str(transits))])
     blended, at_once = runs[default], runs[1e-9]
+    for name, run in (("blended", blended), ("at_once", at_once)):
+        for key in ("hf_velocity", "hf_force"):
+            record_property(f"{name}_{key}", run[key])
     assert blended["hf_velocity"] < 0.05
     assert blended["hf_force"] < 0.12
     assert blended["max_penetrations"] == 0 and blended["finite"]
