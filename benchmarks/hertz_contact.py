@@ -14,7 +14,7 @@ it, in particle spacings, with its largest compressive stress against that of th
 cell under it. The last line is one JSON object. Serial.
 
     /usr/bin/python3 benchmarks/hertz_contact.py [--n 12] [--ratio 1] [--hourglass 0.1]
-        [--hourglass-stiffness 0]
+        [--hourglass-stiffness 0] [--alpha 1]
         [--runs cell particles plain-hybrid master-slave]
 """
 
@@ -27,6 +27,7 @@ from report import hourglass_stiffness_arg
 
 from dolfinx_sph.coupling.problems import HERTZ_RADIUS, hertz_impact, solver_particles
 from dolfinx_sph.fe.solid import DEFAULT_HOURGLASS
+from dolfinx_sph.sph.solver import DEFAULT_ALPHA
 
 
 class ContactProbe:
@@ -88,14 +89,17 @@ def main(argv=None):
                         help="the block's viscous hourglass coefficient")
     parser.add_argument("--hourglass-stiffness", type=hourglass_stiffness_arg, default=0.0,
                         help="the block's stiffness hourglass coefficient, or 'elastic'")
+    parser.add_argument("--alpha", type=float, default=DEFAULT_ALPHA,
+                        help="the ball's artificial viscosity alpha (beta = 2 alpha)")
     parser.add_argument("--runs", nargs="+", default=["cell", "particles"],
                         choices=["cell", "particles", "plain-hybrid", "master-slave"],
                         help="virtual stresses of the matching coupling, or a baseline")
     args = parser.parse_args(argv)
     spacing = 2.0 * HERTZ_RADIUS / args.n
     summary = {"n": args.n, "ratio": args.ratio, "hourglass": args.hourglass,
-               "hourglass_stiffness": args.hourglass_stiffness}
-    block = {"hourglass": args.hourglass, "hourglass_stiffness": args.hourglass_stiffness}
+               "hourglass_stiffness": args.hourglass_stiffness, "alpha": args.alpha}
+    block = {"hourglass": args.hourglass, "hourglass_stiffness": args.hourglass_stiffness,
+             "particle_options": {"alpha": args.alpha, "beta": 2.0 * args.alpha}}
     for run in args.runs:
         probe = ContactProbe(spacing)
         if run in ("plain-hybrid", "master-slave"):

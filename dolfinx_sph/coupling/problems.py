@@ -463,7 +463,8 @@ def _hertz_fe_ball(n, radius, speed, gap, comm, hourglass):
 
 def hertz_impact(method, n, *, speed=HERTZ_SPEED, radius=HERTZ_RADIUS, ratio=1.0,
                  run=HERTZ_RUN, comm=MPI.COMM_WORLD, distributed=None, coupling_options=None,
-                 probe=None, hourglass=DEFAULT_HOURGLASS, hourglass_stiffness=0.0):
+                 probe=None, hourglass=DEFAULT_HOURGLASS, hourglass_stiffness=0.0,
+                 particle_options=None):
     """An elastic aluminium ball (``materials.elastic_aluminium``, no plasticity) dropped
     at ``speed`` on a block of the same material (HERTZ_BLOCK radii wide and thick, bottom
     fixed: the half-space), 3-D, measured against Hertz (:func:`hertz_reference`).
@@ -498,6 +499,8 @@ def hertz_impact(method, n, *, speed=HERTZ_SPEED, radius=HERTZ_RADIUS, ratio=1.0
             hourglass coefficients (``ExplicitSolid``). The block's cells carry the
             touching particles' load at a few nodes, partly in their hourglass modes
             (docs/coupling.md, "Work-precision").
+        particle_options: keyword options of the ball's SPH solver (e.g. ``{"alpha": 0.2,
+            "beta": 0.4}``); ignored by fe-penalty.
 
     Returns:
         dict: t_c_us, F_max_N and their errors against Hertz, restitution, mass_error (the
@@ -549,7 +552,7 @@ def hertz_impact(method, n, *, speed=HERTZ_SPEED, radius=HERTZ_RADIUS, ratio=1.0
         solid = ExplicitSolid(mesh, material, bulk_viscosity=(0.0, 0.06), **hourglass_options)
         solid.fix(tags, HERTZ_BOTTOM)
         sph = particle_solver(ps, MaterialTable([material]), comm=comm,
-                              distributed=distributed)
+                              distributed=distributed, **(particle_options or {}))
         if method == "master-slave":
             couplings = [MasterSlaveCoupling(solid, sph, tags, HERTZ_FACE)]
         else:
