@@ -327,20 +327,27 @@ def test_stiffness_hourglass_control_stores_the_mode_energy(cell, modes_per_node
 
 @pytest.mark.parametrize("cell", [dolfinx.mesh.CellType.quadrilateral,
                                   dolfinx.mesh.CellType.hexahedron])
-def test_stiffness_hourglass_control_at_its_cap_keeps_the_step_stable(cell, record_property):
-    """MAX_HOURGLASS_STIFFNESS with the step the one-point cells allow (cfl 0.9), random
-    nodal velocities exciting every mode, 1 000 transits of a cell: the total energy
-    wobbles (the leapfrog's, as without any hourglass control) but does not grow. An
-    unstable step would grow it without bound."""
+@pytest.mark.parametrize("stiffness, nu, aspect", [("cap", NU, 1), ("elastic", 0.0, 4)])
+def test_stiffness_hourglass_control_at_its_cap_keeps_the_step_stable(
+        cell, stiffness, nu, aspect, record_property):
+    """The stiffest controls with the step the one-point cells allow (cfl 0.9), random
+    nodal velocities exciting every mode, 1 000 transits of a cell's shortest side: the
+    total energy wobbles (the leapfrog's, as without any hourglass control) but does not
+    grow. An unstable step would grow it without bound. MAX_HOURGLASS_STIFFNESS on square
+    cells; "elastic" where it is stiffest against the step, nu = 0 (its beam modulus is
+    then rho c_p^2) on cells four times longer across than along the bar."""
     from dolfinx_sph.fe.solid import MAX_HOURGLASS_STIFFNESS
     n = 4
     h = 1e-2 / n
-    mesh = bar_mesh(MPI.COMM_WORLD, cell, 1e-2, n, nw=n)
-    solid = ExplicitSolid(mesh, elastic(RHO, E, NU), bulk_viscosity=(0.0, 0.0),
-                          hourglass=0.0, hourglass_stiffness=MAX_HOURGLASS_STIFFNESS)
+    mesh = bar_mesh(MPI.COMM_WORLD, cell, 1e-2, n, width=1e-2 * aspect, nw=n)
+    solid = ExplicitSolid(mesh, elastic(RHO, E, nu), bulk_viscosity=(0.0, 0.0),
+                          hourglass=0.0, hourglass_stiffness=MAX_HOURGLASS_STIFFNESS
+                          if stiffness == "cap" else stiffness)
     solid.v[:] = 1e-3 * np.random.default_rng(2).standard_normal(solid.v.shape)
+    bulk, shear = E / (3 * (1 - 2 * nu)), E / (2 * (1 + nu))
+    c_p = np.sqrt((bulk + 4 * shear / 3) / RHO)
     total = []
-    Simulation(solid=solid, cfl=0.9).run(1000 * h / C_P, callback=lambda s: total.append(
+    Simulation(solid=solid, cfl=0.9).run(1000 * h / c_p, callback=lambda s: total.append(
         s.solid.energy["kinetic"] + s.solid.energy["internal"] + s.solid.energy["hourglass"]))
     total = np.array(total) / total[0]
     tenth = len(total) // 10
