@@ -98,14 +98,14 @@ def main(argv=None):
     spacing = 2.0 * HERTZ_RADIUS / args.n
     summary = {"n": args.n, "ratio": args.ratio, "hourglass": args.hourglass,
                "hourglass_stiffness": args.hourglass_stiffness, "alpha": args.alpha}
-    block = {"hourglass": args.hourglass, "hourglass_stiffness": args.hourglass_stiffness,
+    scene = {"hourglass": args.hourglass, "hourglass_stiffness": args.hourglass_stiffness,
              "particle_options": {"alpha": args.alpha, "beta": 2.0 * args.alpha}}
     for run in args.runs:
         probe = ContactProbe(spacing)
         if run in ("plain-hybrid", "master-slave"):
-            r = hertz_impact(run, args.n, ratio=args.ratio, probe=probe, **block)
+            r = hertz_impact(run, args.n, ratio=args.ratio, probe=probe, **scene)
         else:
-            r = hertz_impact("matching", args.n, ratio=args.ratio, **block,
+            r = hertz_impact("matching", args.n, ratio=args.ratio, **scene,
                              coupling_options={"virtual_stress": run}, probe=probe)
         kinetic0 = probe.rows[0][1] + probe.rows[0][_BALL_KINETIC]
         a = account(probe.rows, kinetic0)

@@ -10,9 +10,21 @@ from dolfinx_sph import ExplicitSolid, Simulation, tag_boundary_facets
 from dolfinx_sph.materials import J2, LinearEOS, Material, elastic
 
 RHO, E, NU = 2700.0, 70e9, 0.33  # aluminium, verification.md section 2
-K = E / (3 * (1 - 2 * NU))
-G = E / (2 * (1 + NU))
-C_P = np.sqrt((K + 4 * G / 3) / RHO)
+
+
+def moduli(nu):
+    """Bulk and shear moduli of the aluminium's E with Poisson ratio nu, Pa."""
+    return E / (3 * (1 - 2 * nu)), E / (2 * (1 + nu))
+
+
+def p_wave_speed(nu):
+    """Longitudinal wave speed of the aluminium's E and RHO with Poisson ratio nu, m/s."""
+    bulk, shear = moduli(nu)
+    return np.sqrt((bulk + 4 * shear / 3) / RHO)
+
+
+K, G = moduli(NU)
+C_P = p_wave_speed(NU)
 
 CELLS_2D = [dolfinx.mesh.CellType.triangle, dolfinx.mesh.CellType.quadrilateral]
 CELLS_3D = [dolfinx.mesh.CellType.tetrahedron, dolfinx.mesh.CellType.hexahedron]
@@ -344,10 +356,8 @@ def test_stiffness_hourglass_control_at_its_cap_keeps_the_step_stable(
                           hourglass=0.0, hourglass_stiffness=MAX_HOURGLASS_STIFFNESS
                           if stiffness == "cap" else stiffness)
     solid.v[:] = 1e-3 * np.random.default_rng(2).standard_normal(solid.v.shape)
-    bulk, shear = E / (3 * (1 - 2 * nu)), E / (2 * (1 + nu))
-    c_p = np.sqrt((bulk + 4 * shear / 3) / RHO)
     total = []
-    Simulation(solid=solid, cfl=0.9).run(1000 * h / c_p, callback=lambda s: total.append(
+    Simulation(solid=solid, cfl=0.9).run(1000 * h / p_wave_speed(nu), callback=lambda s: total.append(
         s.solid.energy["kinetic"] + s.solid.energy["internal"] + s.solid.energy["hourglass"]))
     total = np.array(total) / total[0]
     tenth = len(total) // 10
@@ -368,19 +378,13 @@ def free_free_beam_frequency_error(cell, hourglass_stiffness):
     started in its first Euler-Bernoulli bending mode (v_y = phi(x), v_x = -y phi'(x)),
     no hourglass viscosity, for one period: the relative error of its measured angular
     frequency against omega_1 = (b L)^2 sqrt(M I / (rho A L^4)), M = E (3-D) or
-    E / (1 - nu^2) (plane strain). The period comes from the first two zero crossings of the modal velocity
-    (the mass-weighted projection on phi, which filters the other modes)."""
+    E / (1 - nu^2) (plane strain). The period comes from the first two zero crossings
+    of the modal velocity (the mass-weighted projection on phi, which filters the other
+    modes)."""
     length, n, layers = 0.2, 80, 2
     thickness = length / n * layers
-    if cell in CELLS_2D:
-        mesh = dolfinx.mesh.create_rectangle(MPI.COMM_WORLD, [[0, 0], [length, thickness]],
-                                             [n, layers], cell)
-        modulus = E / (1 - NU**2)
-    else:
-        mesh = dolfinx.mesh.create_box(MPI.COMM_WORLD, [[0, 0, 0],
-                                                        [length, thickness, thickness]],
-                                       [n, layers, layers], cell)
-        modulus = E
+    mesh = bar_mesh(MPI.COMM_WORLD, cell, length, n, nw=layers)
+    modulus = E / (1 - NU**2) if cell in CELLS_2D else E
     omega = FREE_FREE_ROOT**2 * np.sqrt(modulus * thickness**2 / 12 / (RHO * length**4))
     solid = ExplicitSolid(mesh, elastic(RHO, E, NU), bulk_viscosity=(0.0, 0.0), hourglass=0.0,
                           hourglass_stiffness=hourglass_stiffness)

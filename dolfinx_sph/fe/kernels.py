@@ -206,9 +206,9 @@ def cell_kernels(cell_name):
         gamma . v), whose work the drift accounts from f_hg. Where ``state`` has rows the
         cell's stored stiffness force of direction i first takes the step's hourglass
         displacement d = gamma . (x_i - x_old_i): state += stiffness[i] d, storing
-        (state_old + stiffness[i] d / 2) d (zero stiffness only reads it). The displacement, not dt v, keeps the stored force and
-        energy those of the geometry when a contact moves nodes or velocities after the
-        drift. The force has the sign convention of the internal force (a = (f_ext - f) /
+        (state_old + stiffness[i] d / 2) d (zero stiffness only reads it). The
+        displacement, not dt v, keeps the stored force and energy those of the geometry
+        when a contact moves nodes or velocities after the drift. The force has the sign convention of the internal force (a = (f_ext - f) /
         m).
         """
         stiff = state.shape[0] > 0
@@ -301,25 +301,25 @@ def cell_kernels(cell_name):
         gets 3 Q_s rho c^2 l / 16, and its modes oscillate at omega = sqrt(12 Q_s) c / l
         (a square: sqrt(8 Q_s) c / l).
         """
-        if elastic:
-            bulk = rho * c_bulk * c_bulk
-            g = shear_modulus
-            if GDIM == 3:
-                modulus = 9.0 * bulk * g / (3.0 * bulk + g) if g > 0.0 else 0.0
-            else:
-                modulus = 4.0 * g * (bulk + g / 3.0) / (bulk + 4.0 * g / 3.0) if g > 0.0 else 0.0
-            for i in range(GDIM):
-                s = 0.0
-                for a in range(NV):
-                    s += b[a, i] * b[a, i]
-                k[i] = modulus * vol * s / (3.0 * NV)
-            return
-        s = 0.0
-        for a in range(NV):
-            for i in range(GDIM):
-                s += b[a, i] * b[a, i]
+        total = 0.0
         for i in range(GDIM):
-            k[i] = factor * rho * c_long * c_long * vol * s / NV
+            k[i] = 0.0
+            for a in range(NV):
+                k[i] += b[a, i] * b[a, i]
+            total += k[i]
+        if elastic:
+            bulk, g = rho * c_bulk * c_bulk, shear_modulus
+            if g <= 0.0:
+                modulus = 0.0
+            elif GDIM == 3:
+                modulus = 9.0 * bulk * g / (3.0 * bulk + g)
+            else:
+                modulus = 4.0 * g * (bulk + g / 3.0) / (bulk + 4.0 * g / 3.0)
+            for i in range(GDIM):
+                k[i] *= modulus * vol / (3.0 * NV)
+        else:
+            for i in range(GDIM):
+                k[i] = factor * rho * c_long * c_long * vol * total / NV
 
     @kernel
     def hourglass_coefficients(hourglass, params, kinds, mat, rho, c, volume):

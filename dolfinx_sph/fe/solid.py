@@ -83,8 +83,7 @@ class ExplicitSolid:
             raise ValueError(f"backend must be 'numba' or 'ufl', got {backend!r}")
         if hourglass < 0:
             raise ValueError(f"hourglass coefficient must be >= 0, got {hourglass}")
-        elastic_hourglass = isinstance(hourglass_stiffness, str) and \
-            hourglass_stiffness == "elastic"
+        elastic_hourglass = hourglass_stiffness == "elastic"
         if not elastic_hourglass and not (isinstance(hourglass_stiffness, (int, float)) and
                                           0.0 <= hourglass_stiffness <= MAX_HOURGLASS_STIFFNESS):
             raise ValueError(f"hourglass_stiffness = {hourglass_stiffness!r}: use 'elastic' or "
@@ -123,9 +122,11 @@ class ExplicitSolid:
         self.kernels = kernels.cell_kernels(self.cell_name)
         has_modes = self.cell_name in ("quadrilateral", "hexahedron")
         self.hourglass = float(hourglass) if has_modes else 0.0
-        self.hourglass_stiffness = (0.0 if not has_modes else hourglass_stiffness
-                                    if elastic_hourglass else float(hourglass_stiffness))
-        self._hourglass_elastic = has_modes and elastic_hourglass
+        if not has_modes:
+            self.hourglass_stiffness = 0.0
+        else:
+            self.hourglass_stiffness = ("elastic" if elastic_hourglass
+                                        else float(hourglass_stiffness))
         # the stored stiffness force of each cell's modes (no rows: no stiffness control)
         modes = kernels.hourglass_base_vectors(self.cell_name).shape[0]
         self._hourglass_state = np.zeros(
@@ -460,14 +461,15 @@ class ExplicitSolid:
             self.f_int[:] = 0.0
             self._f_hourglass[:] = 0.0
         quad, lin = self.bulk_viscosity
+        elastic_hourglass = self.hourglass_stiffness == "elastic"
         inverted, first, internal_n, eroded_energy, num_eroded, dt_stable, stored = \
             self.kernels.cell_pass(
                 self._x_old, self.x, self.v, self.cells, self._orientation, self.volume,
                 self.cell_mass, self.table.params, self.table.kinds, st.mat, st.rho, st.e, st.S,
                 st.p, st.c, st.eps_p, st.T, st.damage, st.burn, self.q, self.L, self.eroded,
                 quad, lin, self.hourglass,
-                0.0 if self._hourglass_elastic else self.hourglass_stiffness,
-                self._hourglass_elastic, self._hourglass_state, dt,
+                0.0 if elastic_hourglass else self.hourglass_stiffness,
+                elastic_hourglass, self._hourglass_state, dt,
                 self._energy_dependent_eos, compute_force, self.f_int, self._f_hourglass)
         if num_eroded:
             self._e_eroded += eroded_energy
