@@ -80,9 +80,9 @@ def parse_args(argv=None):
                         help="stress on the matching and plain hybrid virtual particles "
                              "(docs/coupling.md, \"Choices\")")
     parser.add_argument("--push-back", action="store_true",
-                        help="matching and plain hybrid: a MasterSlaveCoupling on the same "
-                             "facets besides, which moves any particle found inside a cell "
-                             "back to the surface (docs/impact_sphere.md)")
+                        help="matching and plain hybrid: move any particle found inside "
+                             "a cell after a step back to the surface (the coupling's "
+                             "push_back option, docs/impact_sphere.md)")
     args = parser.parse_args(argv)
     cells, ratio, t_end = (QUICK if args.quick else FULL)[args.dim]
     args.resolution = args.resolution or cells
@@ -152,12 +152,10 @@ class Scene:
                 kind = {"matching": MatchingDegreeCoupling, "plain-hybrid": PlainHybridCoupling,
                         "master-slave": MasterSlaveCoupling}[method]
                 options = {} if method == "master-slave" else {
-                    "mode": "contact", "virtual_stress": virtual_stress}
+                    "mode": "contact", "virtual_stress": virtual_stress,
+                    "push_back": push_back}
                 couplings = [kind(self.solid, self.particles, self.tags, IMPACT_FACE,
                                   **options)]
-                if push_back and method != "master-slave":
-                    couplings.append(MasterSlaveCoupling(self.solid, self.particles,
-                                                         self.tags, IMPACT_FACE))
         self.couplings = couplings
         self.sim = Simulation(solid=self.solid, particles=self.particles, couplings=couplings)
         self._choose_probes()

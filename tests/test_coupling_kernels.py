@@ -78,3 +78,39 @@ def test_nearest_centre_of_coincident_centres_takes_the_first():
     out = np.full(50, -1, dtype=np.int64)
     kernels.nearest_centre(points, centre, 1.0, out)
     assert (out == 0).all()
+
+
+def _inside_scan(points, x, cells, candidates):
+    """Which points lie strictly inside one of the candidate simplex cells: barycentric
+    coordinates of every point in every candidate (numpy)."""
+    nodes = x[cells[candidates]]  # (C, dim + 1, dim)
+    A = np.transpose(nodes[:, 1:, :] - nodes[:, :1, :], (0, 2, 1))  # (C, dim, dim)
+    rhs = points[None, :, :] - nodes[:, :1, :]  # (C, P, dim)
+    lam = np.linalg.solve(A[:, None, :, :], rhs[..., None])[..., 0]  # (C, P, dim)
+    inside = (lam > 0.0).all(axis=2) & (lam.sum(axis=2) < 1.0)
+    return inside.any(axis=0)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_points_inside_cells_equals_the_scan(dim):
+    """The binned point-in-cell test flags the points that a scan of every candidate
+    flags: 3000 random points over 1500 random simplices of sizes from 0.02 to 1 (the
+    bins follow the largest), candidates a random half of the cells."""
+    rng = np.random.default_rng(11)
+    n_cells = 1500
+    span = 10.0 if dim == 2 else 2.0  # cells cover a few % of the box
+    corner = rng.uniform(0.0, span, (n_cells, 1, dim))
+    size = np.exp(rng.uniform(np.log(0.02), 0.0, (n_cells, 1, 1)))
+    x = (corner + size * rng.uniform(0.0, 1.0, (n_cells, dim + 1, dim))).reshape(-1, dim)
+    cells = np.arange(len(x), dtype=np.int64).reshape(n_cells, dim + 1)
+    candidates = np.sort(rng.choice(n_cells, n_cells // 2, replace=False)).astype(np.int64)
+    points = rng.uniform(-0.1 * span, 1.1 * span, (3000, dim))
+    simplices = np.arange(dim + 1, dtype=np.int64)[None, :]
+    out = np.zeros(len(points), dtype=np.bool_)
+    kernels.points_inside_cells(points, x, cells, candidates, simplices, 0.0, out)
+    expected = _inside_scan(points, x, cells, candidates)
+    assert 50 < np.count_nonzero(expected) < len(points)  # both kinds of point are there
+    assert np.array_equal(out, expected)
+    kernels.points_inside_cells(points, x, cells, np.zeros(0, dtype=np.int64), simplices,
+                                0.0, out)
+    assert not out.any()

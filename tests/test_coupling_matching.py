@@ -107,6 +107,37 @@ def test_fine_particles_do_not_penetrate(speed):
     assert len(eps[-1]) >= 5 and eps[-1][4] > 0  # the matching degree is 5 on the facets
 
 
+def test_push_back_puts_the_particles_found_inside_back_out():
+    """push_back: the particle column next to the face, moved 0.3 spacings into the
+    block's cells and moving in at 100 m/s, is put back out after the drift (none inside
+    a cell), and no other particle moves. The impulses conserve the total momentum of
+    particles and nodes to 1e-12 and take kinetic energy away (an approach stopped), on
+    any partition of the mesh and the particles."""
+    solid, sph, coupling, _ = scene(n=4, ratio=3.0, mode="contact", push_back=True)
+    sim = Simulation(solid=solid, particles=sph, couplings=[coupling])
+    ps = getattr(sph, "solver", sph).ps
+    n, dx = ps.n_owned, SIZE / 4 / 3.0
+    front = ps.x[:n, 0] < SIZE + 1.5 * dx  # the column a spacing from the face
+    ps.x[np.flatnonzero(front), 0] -= 1.3 * dx
+    layer = getattr(sph, "layer", None)
+    if layer is not None:
+        layer.update_ghosts(["x", "v"])
+    moved = int(global_sum(COMM, front.sum()))
+    assert moved > 0 and coupling.penetrations() == moved
+    x_rest = ps.x[:n][~front].copy()
+    p0 = sim.momentum()
+    k0 = sim.energy()["fe_kinetic"] + sim.energy()["sph_kinetic"]
+    coupling.correct(1e-8)
+    assert coupling.diagnostics["pushed_back"] == moved
+    assert coupling.diagnostics["push_impulse"] > 0.0
+    assert coupling.penetrations() == 0
+    assert np.array_equal(ps.x[:n][~front], x_rest)
+    scale = global_sum(COMM, np.sum(ps.m[:n] * np.linalg.norm(ps.v[:n], axis=1)))
+    assert np.abs(sim.momentum() - p0).max() <= 1e-12 * scale
+    energy = sim.energy()
+    assert energy["fe_kinetic"] + energy["sph_kinetic"] < k0
+
+
 def test_bad_input_names_the_fix():
     solid, sph, coupling, tags = scene()
     with pytest.raises(ValueError, match="marks no facet"):

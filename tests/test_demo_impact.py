@@ -104,8 +104,8 @@ def test_particles_stress_first_contact_is_smooth_only_with_the_blend(tmp_path, 
 def test_push_back_keeps_the_crater_lip_free_of_particles(tmp_path, record_property):
     """The full 2-D run to 10 us: ball particles sliding over the crater's lip ride on its
     crest node, and the matching coupling alone leaves up to four just inside the cells
-    (from 8.2 us; recorded, not asserted). With --push-back (a MasterSlaveCoupling on the
-    same facets) none is inside at any step, and the contact stays that of the matching
+    (from 8.2 us; recorded, not asserted). With --push-back (the coupling's push_back)
+    none is inside at any step, and the contact stays that of the matching
     run: the impulse given to the target within 1e-4 (measured 2e-6), the face's
     velocity within 1 % (0.35 %), the energy kept to 0.1 %. (The ball's lowest particle,
     one particle, differs by 2.7 %.)"""

@@ -240,44 +240,78 @@ def spread_forces(cells, selected, N, force, start, f_nodes):
 
 @njit(cache=True)
 def _inside_simplex(p, x, nodes, tol):
-    """Barycentric test: p strictly inside the simplex with the given nodes."""
-    dim = p.shape[0]
-    A = np.empty((dim, dim))
-    b = np.empty(dim)
-    for d in range(dim):
-        b[d] = p[d] - x[nodes[0], d]
-        for e in range(dim):
-            A[d, e] = x[nodes[e + 1], d] - x[nodes[0], d]
-    det = np.linalg.det(A)
+    """Barycentric test: p strictly inside the simplex with the given nodes (Cramer's rule
+    on the edge vectors: no allocation, no LAPACK call per test)."""
+    o = nodes[0]
+    if p.shape[0] == 2:
+        a0 = x[nodes[1], 0] - x[o, 0]
+        a1 = x[nodes[1], 1] - x[o, 1]
+        b0 = x[nodes[2], 0] - x[o, 0]
+        b1 = x[nodes[2], 1] - x[o, 1]
+        r0 = p[0] - x[o, 0]
+        r1 = p[1] - x[o, 1]
+        det = a0 * b1 - a1 * b0
+        if det == 0.0:
+            return False
+        l1 = (r0 * b1 - r1 * b0) / det
+        l2 = (a0 * r1 - a1 * r0) / det
+        return l1 > tol and l2 > tol and 1.0 - l1 - l2 > tol
+    # edges a, b, c from node 0: det = a . (b x c), lambda_1 = r . (b x c) / det,
+    # lambda_2 = a . (r x c) / det, lambda_3 = a . (b x r) / det
+    a0, a1, a2 = x[nodes[1], 0] - x[o, 0], x[nodes[1], 1] - x[o, 1], x[nodes[1], 2] - x[o, 2]
+    b0, b1, b2 = x[nodes[2], 0] - x[o, 0], x[nodes[2], 1] - x[o, 1], x[nodes[2], 2] - x[o, 2]
+    c0, c1, c2 = x[nodes[3], 0] - x[o, 0], x[nodes[3], 1] - x[o, 1], x[nodes[3], 2] - x[o, 2]
+    r0, r1, r2 = p[0] - x[o, 0], p[1] - x[o, 1], p[2] - x[o, 2]
+    bc0, bc1, bc2 = b1 * c2 - b2 * c1, b2 * c0 - b0 * c2, b0 * c1 - b1 * c0
+    det = a0 * bc0 + a1 * bc1 + a2 * bc2
     if det == 0.0:
         return False
-    lam = np.linalg.solve(A, b)
-    rest = 1.0
-    for e in range(dim):
-        if lam[e] <= tol:
-            return False
-        rest -= lam[e]
-    return rest > tol
+    l1 = (r0 * bc0 + r1 * bc1 + r2 * bc2) / det
+    l2 = (a0 * (r1 * c2 - r2 * c1) + a1 * (r2 * c0 - r0 * c2) + a2 * (r0 * c1 - r1 * c0)) / det
+    l3 = (a0 * (b1 * r2 - b2 * r1) + a1 * (b2 * r0 - b0 * r2) + a2 * (b0 * r1 - b1 * r0)) / det
+    return l1 > tol and l2 > tol and l3 > tol and 1.0 - l1 - l2 - l3 > tol
 
 
 @njit(cache=True)
 def points_inside_cells(points, x, cells, candidates, simplices, tol, inside):
-    """Flag the points that lie strictly inside one of the candidate cells."""
+    """Flag the points that lie strictly inside one of the candidate cells.
+
+    The candidates are binned by the centres of their bounding boxes in bins as large as
+    the largest box: a point inside a box is less than half a bin from its centre, so
+    each point tests only the cells of the 3^d bins around its own (O(points + cells),
+    where a scan of every candidate was O(points x cells): a whole ball over a plate
+    each step).
+    """
     dim = x.shape[1]
     nv = cells.shape[1]
-    lo = np.empty((candidates.shape[0], dim))
-    hi = np.empty((candidates.shape[0], dim))
-    for k in range(candidates.shape[0]):
+    n_cand = candidates.shape[0]
+    if n_cand == 0:
+        inside[:] = False
+        return
+    lo = np.empty((n_cand, dim))
+    hi = np.empty((n_cand, dim))
+    centre = np.empty((n_cand, dim))
+    extent = 0.0
+    for k in range(n_cand):
         for d in range(dim):
             lo[k, d] = np.inf
             hi[k, d] = -np.inf
             for a in range(nv):
                 lo[k, d] = min(lo[k, d], x[cells[candidates[k], a], d])
                 hi[k, d] = max(hi[k, d], x[cells[candidates[k], a], d])
+            centre[k, d] = 0.5 * (lo[k, d] + hi[k, d])
+            extent = max(extent, hi[k, d] - lo[k, d])
+    grid = centre_grid(centre, extent)
+    near = np.empty(n_cand, dtype=np.int64)
+    point = np.zeros(3)
     local = np.empty(dim + 1, dtype=np.int64)
     for i in range(points.shape[0]):
+        for d in range(dim):
+            point[d] = points[i, d]
+        count = grid_ring(grid, point, 1, near, 0)
         found = False
-        for k in range(candidates.shape[0]):
+        for m in range(count):
+            k = near[m]
             out = False
             for d in range(dim):
                 if points[i, d] <= lo[k, d] or points[i, d] >= hi[k, d]:

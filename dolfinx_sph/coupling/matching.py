@@ -17,6 +17,7 @@ import numpy as np
 from mpi4py import MPI
 
 from dolfinx_sph.coupling import kernels
+from dolfinx_sph.coupling.slave import MasterSlaveCoupling
 from dolfinx_sph.coupling.subcells import subcell_table
 from dolfinx_sph.coupling.surface import CouplingSurface, reach_pairs
 from dolfinx_sph.parallel.exchange import forward, return_to_owner, route_from_csr
@@ -94,6 +95,13 @@ class MatchingDegreeCoupling:
             separate.
         friction: Must be 0 (not implemented).
         count_penetrations: Count real particles inside FE cells every step (diagnostic).
+        push_back: After each drift, put the real particles found inside FE cells back
+            onto the coupling facets they crossed, with the momentum-conserving normal
+            impulse of :class:`~dolfinx_sph.coupling.MasterSlaveCoupling` (its push-back,
+            for those particles only). A safety net where the pair forces cannot keep a
+            particle out: a face folded into a sharp corner (the crater lip of the seed
+            impact, docs/impact_sphere.md). Costs one point-in-cell test of the particles
+            over the mesh per step.
         transfer: "surface" (default): each virtual particle's reaction reaches the mesh at
             its projection on the nearest active coupling facet (facet shape functions),
             so a uniform stress is an equilibrium of the coupled FE nodes; "volume": at the
@@ -129,7 +137,7 @@ class MatchingDegreeCoupling:
     transfer = "surface"
 
     def __init__(self, solid, particles, facet_tags, tags, *, k=1.5, beta=1.0, mode="tied",
-                 friction=0.0, count_penetrations=False, transfer=None,
+                 friction=0.0, count_penetrations=False, push_back=False, transfer=None,
                  virtual_density="cell", virtual_stress="cell"):
         _check_options(k, beta, mode, friction)
         if virtual_density not in VIRTUAL_DENSITIES:
@@ -194,6 +202,7 @@ class MatchingDegreeCoupling:
         if inside:
             raise ValueError(f"{inside} particles start inside FE cells: generate the "
                              "particles outside the mesh (or move the mesh)")
+        self._push_back = _PushBack(self, facet_tags, tags) if push_back else None
 
     # -- the matching degree --------------------------------------------------------------
     def facet_degrees(self):
@@ -687,6 +696,17 @@ class MatchingDegreeCoupling:
         """Number of real particles (all ranks) strictly inside an FE cell near them."""
         return count_inside(self.solid, self._solver.ps, self._simplices)
 
+    def correct(self, dt):
+        """With ``push_back``: the particles found inside FE cells after the drift of a step
+        dt are put back onto the coupling facets (``Simulation`` calls it; collective).
+        Diagnostics: ``pushed_back`` (their count) and ``push_impulse`` (N s)."""
+        if self._push_back is None:
+            return
+        self._push_back.correct(dt)
+        done = self._push_back.diagnostics
+        self.diagnostics.update(pushed_back=done["penetrations"],
+                                push_impulse=done["impulse"])
+
 
 def _pulled_out(x, force, solid, coupling):
     """Virtual particles of the cells that the particles pull out of the solid: the net
@@ -735,24 +755,59 @@ def _take_mean(sources, sums, density, stress, q, blend):
                           + (1.0 - w)[:, None, None] * sources.S[has])
 
 
-def count_inside(solid, ps, simplices):
-    """Real (owned) particles inside (or on the boundary of) some FE cell, summed over ranks
-    (a round-off tolerance keeps points on the cells' inner diagonals inside; collective).
+def inside_cells(solid, ps, simplices):
+    """(n_owned,) bool: the owned particle lies inside (or on the boundary of) some FE cell
+    of any rank (a round-off tolerance keeps points on the cells' inner diagonals inside;
+    collective).
 
     Under MPI a particle may lie in a cell of another rank: each owned particle is sent to
     the ranks whose owned cells' bounding box holds it, tested there against their owned
-    cells, and counted once by its owner if any rank found it inside.
+    cells, and flagged by its owner if any rank found it inside.
     """
     xp = ps.x[:ps.n_owned]
     comm = solid.comm
     if comm.size == 1:
-        return int(_inside_owned_cells(solid, xp, simplices).sum())
+        return _inside_owned_cells(solid, xp, simplices)
     dim = xp.shape[1]
     (lo, hi), _ = _boxes(comm, solid.x[solid.cells].reshape(-1, dim), 0.0)
     got, route = send_to_boxes(comm, {"x": np.ascontiguousarray(xp)}, 0.0, lo, hi, check=False)
     inside = _inside_owned_cells(solid, got["x"], simplices).astype(np.int64)
-    found = return_to_owner(route, {"inside": inside})["inside"]
-    return comm.allreduce(int(np.count_nonzero(found)), op=MPI.SUM)
+    return return_to_owner(route, {"inside": inside})["inside"] > 0
+
+
+def count_inside(solid, ps, simplices):
+    """Real (owned) particles inside some FE cell (:func:`inside_cells`), summed over
+    ranks (collective)."""
+    found = int(np.count_nonzero(inside_cells(solid, ps, simplices)))
+    return solid.comm.allreduce(found, op=MPI.SUM) if solid.comm.size > 1 else found
+
+
+class _PushBack(MasterSlaveCoupling):
+    """The push-back of :class:`MasterSlaveCoupling` against a matching coupling's facets,
+    for the particles found inside FE cells only (:func:`inside_cells`)."""
+
+    def __init__(self, coupling, facet_tags, tags):
+        super().__init__(coupling.solid, coupling.particles, facet_tags, tags)
+        self._cell_simplices = coupling._simplices
+        self._inside = None
+
+    def correct(self, dt):
+        # the usual step has no particle inside: one test, no surface gathers, no sweep
+        self._inside = inside_cells(self.solid, self._solver.ps, self._cell_simplices)
+        comm = self.solid.comm
+        found = bool(self._inside.any())
+        if not (comm.allreduce(found, op=MPI.LOR) if comm.size > 1 else found):
+            self.diagnostics = {"penetrations": 0, "sweeps": 0, "remaining": 0,
+                                "impulse": 0.0}
+            return
+        super().correct(dt)
+
+    def _near(self, ps, centre, reach, normal, radius):
+        # the first sweep takes the test of correct(); later ones test the moved particles
+        inside, self._inside = self._inside, None
+        if inside is None:
+            inside = inside_cells(self.solid, ps, self._cell_simplices)
+        return np.flatnonzero(inside)
 
 
 def _boxes(comm, x, value):

@@ -412,17 +412,19 @@ class MasterSlaveCoupling(_SlaveContact):
         self.particles = particles
         self._solver = getattr(particles, "solver", particles)
 
+    def _near(self, ps, centre, reach, normal, radius):
+        """The owned particles that may be behind a facet: within reach of its centre (a
+        charge inside a shell lies wholly inside the surface's box: only a layer is
+        gathered) and less than its radius in front of its centre's plane (a warped facet
+        leaves that plane by less), not the body above a large far-field facet."""
+        rows, points = reach_pairs(centre, reach, ps.x[:ps.n_owned])
+        height = np.einsum("ij,ij->i", ps.x[points] - centre[rows], normal[rows])
+        return np.unique(points[height < radius[rows]])
+
     def _slaves(self, xm, vm, centre, reach, normal, radius):
         ps = self._solver.ps
-        n = ps.n_owned
         comm = self.solid.comm
-        # the particles that may be behind a facet: within reach of its centre (a charge
-        # inside a shell lies wholly inside the surface's box: only a layer is gathered)
-        # and less than its radius in front of its centre's plane (a warped facet leaves
-        # that plane by less), not the body above a large far-field facet
-        rows, points = reach_pairs(centre, reach, ps.x[:n])
-        height = np.einsum("ij,ij->i", ps.x[points] - centre[rows], normal[rows])
-        near = np.unique(points[height < radius[rows]])
+        near = self._near(ps, centre, reach, normal, radius)
         dim = ps.dim
         packed = np.hstack([ps.gid[near, None].astype(np.float64), ps.x[near], ps.v[near],
                             ps.m[near, None]])
