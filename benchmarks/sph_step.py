@@ -87,6 +87,8 @@ def measure(name, make, threads, steps, repeats):
         "material_fraction": timings["material"] / wall,
         "rebuilds": rebuilds,
         "build_in_steps": build / (wall / steps),
+        # ns per particle-step of each stage of SPHSolver.step (one thread: CPU time)
+        "stage_ns": {key: 1e9 * value / (n * steps) for key, value in timings.items()},
     }
     print(f"{name:10s} threads={threads} N={n:8d} nbrs={out['neighbours_per_particle']:5.1f} "
           f"{out['particle_steps_per_s']:.3e} particle-steps/s (wall), "
@@ -94,7 +96,8 @@ def measure(name, make, threads, steps, repeats):
           f"{out['ns_per_pair']:.1f} ns/pair/pass  search {100 * out['search_fraction']:.0f}%"
           f"  passes {100 * out['passes_fraction']:.0f}%  material "
           f"{100 * out['material_fraction']:.0f}%  rebuilds {out['rebuilds']}  a build = "
-          f"{out['build_in_steps']:.2f} steps")
+          f"{out['build_in_steps']:.2f} steps\n{'':10s} ns per particle-step: "
+          + "  ".join(f"{key} {value:.0f}" for key, value in out["stage_ns"].items()))
     return out
 
 

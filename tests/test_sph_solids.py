@@ -45,6 +45,30 @@ def test_two_body_collision_conserves_momentum_and_energy():
     assert v[0] < 0.0 < v[1]
 
 
+def test_time_step_is_the_smaller_bound_and_nan_states_are_refused():
+    """stable_dt = min(cfl h / (c_L + |v|), 0.25 sqrt(h / |a|)) with c_L the longitudinal
+    speed sqrt(c^2 + 4G/(3 rho)), over the owned particles, against a numpy evaluation
+    on a colliding pair of blocks (moved, accelerated); each bound decides in turn, and a
+    NaN velocity is refused with a one-line error."""
+    from dolfinx_sph.materials.layout import P_G
+    from dolfinx_sph.sph.solver import ACCEL_FACTOR
+    setup = two_blocks_2d(n=10)
+    solver = setup.solver()
+    solver.run(0.5 * setup.t_end)
+    ps = solver.ps
+    no = ps.n_owned
+    G = solver.table.params[ps.mat[:no], P_G]
+    c_l = np.sqrt(ps.c[:no] ** 2 + 4.0 * G / (3.0 * ps.rho[:no]))
+    speed = solver.cfl * np.min(ps.h[:no] / (c_l + np.linalg.norm(ps.v[:no], axis=1)))
+    accel = ACCEL_FACTOR * np.min(np.sqrt(ps.h[:no] / np.linalg.norm(solver.acc, axis=1)))
+    assert solver.stable_dt() == pytest.approx(min(speed, accel), rel=1e-14)
+    solver.acc *= 1e8 * (speed / accel) ** 2  # now the acceleration bound decides
+    assert solver.stable_dt() == pytest.approx(accel * 1e-4 * accel / speed, rel=1e-12)
+    ps.v[3, 1] = np.nan
+    with pytest.raises(FloatingPointError, match="time step nan is not positive"):
+        solver.stable_dt()
+
+
 def test_source_particles_get_exact_reaction():
     """Half of a block given as sources: forces on owned + reactions on sources sum to 0."""
     setup = two_blocks_2d(n=8, gap_dx=0.0)

@@ -21,13 +21,15 @@ from .strength import (homologous_temperature, j2_return, jaumann_trial,
 CHUNK = 256
 
 
-@njit
+@njit(inline="always")
 def update_point(params, kinds, i, L, dt, rho, e, S, p, c, eps_p, T, damage, burn, mat,
                  Q, Dd, St):
     """Advance point ``i`` by one step (see :func:`update_points`).
 
     The batch arrays are indexed in place, without per-point views or slice assignments,
-    which measurably slowed the loop.
+    which measurably slowed the loop. Inlined into its callers' loops (numba IR): called
+    from inside a parallel loop, the call with its 18 arrays cost more than the update of
+    an elastic point (benchmarks/sph_step.py, docs/sph.md "Performance").
     """
     m = mat[i]
     ks = kinds[m, KIND_STRENGTH]
