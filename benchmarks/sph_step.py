@@ -8,6 +8,7 @@ measures the distributed solver instead (one thread per rank, wall time of the s
 rank, ghost traffic and migration included).
 
     /usr/bin/python3 benchmarks/sph_step.py [--large] [--steps N] [--repeats R]
+    /usr/bin/python3 benchmarks/sph_step.py --cases block1e4 block1e5 --threads 1
     mpirun -n 2 /usr/bin/python3 benchmarks/sph_step.py [--large] [--steps N] [--repeats R]
 """
 
@@ -40,6 +41,11 @@ def _block(n):
     rng = np.random.default_rng(0)
     ps.v[:] = 1.0 * rng.standard_normal(ps.v.shape)  # some motion, so the list ages
     return ps, elastic_table(2700.0, 68.6e9, 26.3e9), dict(alpha=1.0, beta=2.0)
+
+
+#: The cases by name, each a function returning (particles, material table, options).
+CASES = {"rings": _rings, "block1e4": lambda: _block(10**4),
+         "block1e5": lambda: _block(10**5), "block1e6": lambda: _block(10**6)}
 
 
 def measure(name, make, threads, steps, repeats):
@@ -138,11 +144,13 @@ def main():
     parser.add_argument("--steps", type=int, default=10, help="steps per timed block")
     parser.add_argument("--repeats", type=int, default=3,
                         help="timed blocks per case; the fastest is reported")
+    parser.add_argument("--cases", nargs="+", choices=CASES, default=None,
+                        help="only these cases (default: all but block1e6 unless --large)")
+    parser.add_argument("--threads", type=int, nargs="+", choices=(1, 2), default=[1, 2],
+                        help="thread counts to measure (serial runs)")
     args = parser.parse_args()
-    cases = [("rings", _rings), ("block1e4", lambda: _block(10**4)),
-             ("block1e5", lambda: _block(10**5))]
-    if args.large:
-        cases.append(("block1e6", lambda: _block(10**6)))
+    chosen = args.cases or [name for name in CASES if args.large or name != "block1e6"]
+    cases = [(name, CASES[name]) for name in chosen]
     comm = MPI.COMM_WORLD
     if comm.size > 1:
         results = [measure_ranks(comm, name, make, args.steps, args.repeats)
@@ -152,14 +160,15 @@ def main():
         return
     results = []
     for name, make in cases:
-        for threads in (1, 2):
+        for threads in args.threads:
             results.append(measure(name, make, threads, args.steps, args.repeats))
     summary = {"results": results}
-    for name, _ in cases:
-        one = [r for r in results if r["case"] == name and r["threads"] == 1][0]
-        two = [r for r in results if r["case"] == name and r["threads"] == 2][0]
-        summary[f"{name}_speedup_2_threads"] = (two["particle_steps_per_s"]
-                                                / one["particle_steps_per_s"])
+    if len(args.threads) == 2:
+        for name, _ in cases:
+            one = [r for r in results if r["case"] == name and r["threads"] == 1][0]
+            two = [r for r in results if r["case"] == name and r["threads"] == 2][0]
+            summary[f"{name}_speedup_2_threads"] = (two["particle_steps_per_s"]
+                                                    / one["particle_steps_per_s"])
     print(json.dumps(summary))
 
 
