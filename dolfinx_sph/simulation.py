@@ -10,6 +10,8 @@ The step reads top-down like the box in the design (stages a scene lacks are ski
                the virtual particles
     coupling : f_coupling = N^T f_virtual -> the solid's external force
     update   : v_half += dt (f_ext + f_coupling - f_int) / M ; x += dt v_half (both sides)
+    contact  : points found behind master facets pushed back onto them (the couplings
+               that correct: master-slave, FE-FE, a matching coupling's push_back)
     FE, SPH  : strain rate -> one constitutive update per quadrature point and particle
                (the particles see the virtual particles moved with the mesh)
 """
