@@ -97,9 +97,11 @@ def test_particles_pushed_back_from_3d_facets(cell, record_property):
     _assert_pushed_back(solid, worst)
 
 
-def _one_slave_on_a_segment(slave_velocity, dt):
+def _one_slave_on_a_segment(slave_velocity, dt, friction=0.0):
     """push_back on one slave 0.01 behind the segment (0,0)-(1,0) (outward normal +y,
-    nodal masses 2 and 3, node 1 moving up at 0.1): the figures after one sweep."""
+    nodal masses 2 and 3, node 1 moving up at 0.1): the figures after one sweep (state:
+    momentum, kinetic energy, centre of mass x mass, relative normal and tangential
+    velocity)."""
     from dolfinx_sph.coupling.slave import push_back
     xs, vs, ms = np.array([[0.3, -0.01]]), np.array([slave_velocity], float), np.array([0.5])
     xm, vm, mm = np.array([[0.0, 0.0], [1.0, 0.0]]), np.array([[0.0, 0.0], [0.0, 0.1]]), \
@@ -109,16 +111,17 @@ def _one_slave_on_a_segment(slave_velocity, dt):
         # momentum, kinetic energy, centre of mass x total mass, relative normal velocity
         # in the frame the impulse is computed in (the facet point and normal before it)
         return (ms @ vs + mm @ vm, 0.5 * (ms @ (vs ** 2).sum(1) + mm @ (vm ** 2).sum(1)),
-                ms @ xs + mm @ xm, vs[0, 1] - 0.7 * vm[0, 1] - 0.3 * vm[1, 1])
+                ms @ xs + mm @ xm, vs[0, 1] - 0.7 * vm[0, 1] - 0.3 * vm[1, 1],
+                vs[0, 0] - 0.7 * vm[0, 0] - 0.3 * vm[1, 0])
 
     before = state()
-    count, impulse = push_back(xs, vs, ms, np.array([0]), np.array([-1]), xm, vm, mm,
-                               np.array([[0, 1]]), np.array([0]), np.array([[0.0, 1.0]]),
-                               np.array([1.0]), dt, True)
+    count, impulse, tangential = push_back(
+        xs, vs, ms, np.array([0]), np.array([-1]), xm, vm, mm, np.array([[0, 1]]),
+        np.array([0]), np.array([[0.0, 1.0]]), np.array([1.0]), dt, True, friction)
     after = state()
     edge = xm[1] - xm[0]
     gap = (xs[0] - xm[0]) @ (np.array([-edge[1], edge[0]]) / np.linalg.norm(edge))
-    return count, impulse, before, after, gap, vs[0]
+    return count, (impulse, tangential), before, after, gap, vs[0]
 
 
 @pytest.mark.parametrize("velocity, dt", [([0.5, -2.0], 1e-3), ([0.5, -2.0], 0.1),
@@ -133,7 +136,9 @@ def test_push_back_closes_the_gap_and_never_adds_energy(velocity, dt):
     against an approach of 2.03 m/s); a slave already moving out gets none. The kinetic
     energy never rises."""
     from dolfinx_sph.coupling.slave import PUSH_MARGIN
-    count, impulse, before, after, gap, v_slave = _one_slave_on_a_segment(velocity, dt)
+    count, (impulse, tangential), before, after, gap, v_slave = _one_slave_on_a_segment(
+        velocity, dt)
+    assert tangential == 0.0
     assert count == 1
     assert gap == pytest.approx(PUSH_MARGIN, abs=1e-15)
     assert np.abs(after[0] - before[0]).max() <= 1e-15
@@ -146,6 +151,69 @@ def test_push_back_closes_the_gap_and_never_adds_energy(velocity, dt):
         assert after[3] == pytest.approx(before[3] + 0.01 / dt, rel=1e-12)
     else:
         assert impulse > 0.0 and abs(after[3]) <= 1e-14
+
+
+@pytest.mark.parametrize("friction", [0.1, 1.0], ids=["sliding", "sticking"])
+def test_friction_takes_mu_times_the_normal_impulse_or_stops_the_sliding(friction):
+    """Coulomb friction on the slave of the stopped case, sliding at 0.5 m/s along the
+    facet: the normal impulse stops the approach of 2.03 m/s; mu = 0.1 takes 0.1 of it
+    from the sliding (0.5 -> 0.297 m/s relative), mu = 1 more than stops it, so it
+    sticks (0 relative). Momentum is kept to round-off and kinetic energy falls."""
+    count, (impulse, tangential), before, after, _, _ = _one_slave_on_a_segment(
+        [0.5, -2.0], 1e-3, friction)
+    assert count == 1
+    assert abs(after[3]) <= 1e-14  # the approach stopped
+    if friction == 0.1:
+        assert tangential == pytest.approx(friction * impulse, rel=1e-14)
+        assert after[4] == pytest.approx(0.5 - friction * 2.03, rel=1e-12)
+    else:
+        assert tangential < impulse
+        assert abs(after[4]) <= 1e-14
+    assert np.abs(after[0] - before[0]).max() <= 1e-15
+    assert after[1] < before[1]
+
+
+def test_negative_friction_names_the_fix():
+    solid, sph, tags = particle_scene()
+    with pytest.raises(ValueError, match="friction = -0.1: the Coulomb coefficient"):
+        MasterSlaveCoupling(solid, sph, tags, 2, friction=-0.1)
+
+
+@serial
+def test_friction_slows_particles_sliding_along_the_face(record_property):
+    """Particles driven onto the block at 100 m/s while sliding along its face at 50 m/s,
+    with mu = 0.2. The tangential impulses are at most mu times the normal ones, and
+    equal to them while a particle slides (measured 0.948 of mu sum J: the front row,
+    pressed on, comes to stick). The particles' momentum along the face falls by at most
+    their sum, and by 0.964 of it (some stuck particles are dragged by the face, which
+    friction sets moving); frictionless it stays within 0.5 % of mu sum J. The total
+    momentum is kept to 1e-12."""
+    runs = {}
+    for mu in (0.0, 0.2):
+        solid, sph, tags = particle_scene(speed=100.0)
+        sph.ps.v[:, 1] = 50.0
+        contact = MasterSlaveCoupling(solid, sph, tags, 2, friction=mu)
+        sim = Simulation(solid=solid, particles=sph, couplings=[contact])
+        p0, along0 = sim.momentum(), sph.momentum()[1]
+        sums = {"normal": 0.0, "friction": 0.0}
+
+        def record(s):
+            sums["normal"] += contact.diagnostics["impulse"]
+            sums["friction"] += contact.diagnostics["friction_impulse"]
+
+        sim.run(SIZE / 24 / 100.0 + 2e-6, callback=record)
+        scale = np.sum(sph.ps.m * np.linalg.norm(sph.ps.v, axis=1))
+        assert np.abs(sim.momentum() - p0).max() <= 1e-12 * scale
+        runs[mu] = (sph.momentum()[1] - along0, sums["normal"], sums["friction"])
+    lost, normal, friction = runs[0.2]
+    record_property("friction_over_mu_normal", friction / (0.2 * normal))
+    record_property("momentum_lost_over_friction", -lost / friction)
+    record_property("frictionless_loss_over_mu_normal", runs[0.0][0] / (0.2 * runs[0.0][1]))
+    assert normal > 0.0 and friction <= 0.2 * normal * (1.0 + 1e-12)
+    assert friction >= 0.9 * 0.2 * normal  # sliding most of the time (measured 0.948)
+    assert 0.9 * friction <= -lost <= friction * (1.0 + 1e-12)
+    assert abs(runs[0.0][0]) <= 0.005 * 0.2 * runs[0.0][1]
+    assert runs[0.0][2] == 0.0
 
 
 def two_bars(length, cells, width_cells, comm=MPI.COMM_WORLD):
@@ -258,10 +326,23 @@ def _particles_on_block(kind, comm):
     return solid, sph, MasterSlaveCoupling(solid, sph, tags, 2), SIZE / 24 / 300.0 + 2e-6
 
 
+def _particles_sliding_on_block(kind, comm):
+    """_particles_on_block sliding along the face at 50 m/s, with friction 0.2."""
+    solid, sph, tags = particle_scene(speed=300.0, comm=comm)
+    ps = getattr(sph, "solver", sph).ps
+    ps.v[:, 1] = 50.0
+    layer = getattr(sph, "layer", None)
+    if layer is not None:
+        layer.update_ghosts(["v"])
+    contact = MasterSlaveCoupling(solid, sph, tags, 2, friction=0.2)
+    return solid, sph, contact, SIZE / 24 / 300.0 + 2e-6
+
+
 @pytest.mark.parametrize("make, kind", [(_particles_on_block, MasterSlaveCoupling),
+                                        (_particles_sliding_on_block, MasterSlaveCoupling),
                                         (_bars_in_contact, FacetContact),
                                         (_bars_in_contact, PenaltyFacetContact)],
-                         ids=["master-slave", "facet", "penalty"])
+                         ids=["master-slave", "master-slave-friction", "facet", "penalty"])
 def test_contact_on_ranks_matches_serial(make, kind):
     """The contacts on all ranks of the run against the same scene on one (each rank runs
     it alone): every rank sweeps the same gathered surface and slaves in global-id order,

@@ -798,7 +798,7 @@ class _PushBack(MasterSlaveCoupling):
         found = bool(self._inside.any())
         if not (comm.allreduce(found, op=MPI.LOR) if comm.size > 1 else found):
             self.diagnostics = {"penetrations": 0, "sweeps": 0, "remaining": 0,
-                                "impulse": 0.0}
+                                "impulse": 0.0, "friction_impulse": 0.0}
             return
         super().correct(dt)
 

@@ -114,7 +114,7 @@ def _deepest(p, own, xm, simplices, simplex_facet, outward, depth, tol, lo, hi, 
 
 @njit(cache=True)
 def push_back(xs, vs, ms, slaves, own, xm, vm, mm, simplices, simplex_facet, outward, depth,
-              dt, apply):
+              dt, apply, friction=0.0):
     """One sweep over the slaves against the master facets, split into simplices.
 
     Slave k is point ``slaves[k]`` of (xs, vs, ms); a simplex holding node ``own[k]`` of the
@@ -130,7 +130,11 @@ def push_back(xs, vs, ms, slaves, own, xm, vm, mm, simplices, simplex_facet, out
     - the gap closes: the slave moves by -g' n / (w m_s), node a of the simplex by
       g' N_a n / (w M_a) (the centre of mass stays), g' = g - PUSH_MARGIN depth[f];
     - a normal impulse J = min(-g / dt, max(0, -u_n)) / w (u_n the slave's normal velocity
-      relative to the facet point): the slave gets J n / m_s, node a -N_a J n / M_a.
+      relative to the facet point): the slave gets J n / m_s, node a -N_a J n / M_a;
+    - with ``friction`` mu > 0, Coulomb's tangential impulse J_t = min(mu J, |u_t| / w)
+      against the relative tangential velocity u_t, applied the same way: sliding takes
+      mu J, and no more than stops the sliding (w is the same in every direction), so
+      it too never adds kinetic energy.
 
     J = -g / (dt w) is the impulse whose drift would have landed the slave on the facet:
     for a slave that reached the facet in this drift (the usual case) it is the one taken,
@@ -141,15 +145,17 @@ def push_back(xs, vs, ms, slaves, own, xm, vm, mm, simplices, simplex_facet, out
     (docs/detonation.md).
 
     Returns:
-        (number of penetrated slaves, sum of J over them).
+        (number of penetrated slaves, sum of J over them, sum of J_t over them).
     """
     dim = xm.shape[1]
     nsv = simplices.shape[1]
     count = 0
     total = 0.0
+    total_t = 0.0
     weights = np.empty(nsv)
     best_w = np.empty(nsv)
     normal = np.empty(dim)
+    rel = np.empty(dim)
     lo, hi = _grown_boxes(xm, simplices, simplex_facet, depth)
     # the simplices whose grown box meets the slaves' box: every slave's candidates
     box_lo = np.full(dim, np.inf)
@@ -186,23 +192,34 @@ def push_back(xs, vs, ms, slaves, own, xm, vm, mm, simplices, simplex_facet, out
             inv_mass += best_w[q] * best_w[q] / mm[nodes[q]]
         approach = 0.0
         for d in range(dim):
-            u = vs[i, d]
+            rel[d] = vs[i, d]
             for q in range(nsv):
-                u -= best_w[q] * vm[nodes[q], d]
-            approach += u * normal[d]
+                rel[d] -= best_w[q] * vm[nodes[q], d]
+            approach += rel[d] * normal[d]
         # the impulse that lands the slave on the facet at this drift, but no more than
         # stops the approach
         impulse = min(-best_gap / dt, max(0.0, -approach)) / inv_mass
         shift = (PUSH_MARGIN * depth[simplex_facet[best]] - best_gap) / inv_mass
         total += impulse
+        # Coulomb: rel becomes the tangential impulse, against the sliding
+        slide = 0.0
         for d in range(dim):
-            vs[i, d] += impulse * normal[d] / ms[i]
+            rel[d] -= approach * normal[d]
+            slide += rel[d] * rel[d]
+        slide = math.sqrt(slide)
+        tangential = min(friction * impulse, slide / inv_mass) if slide > 0.0 else 0.0
+        total_t += tangential
+        for d in range(dim):
+            rel[d] *= -tangential / slide if tangential > 0.0 else 0.0
+        for d in range(dim):
+            kick = impulse * normal[d] + rel[d]
+            vs[i, d] += kick / ms[i]
             xs[i, d] += shift * normal[d] / ms[i]
             for q in range(nsv):
                 a = nodes[q]
-                vm[a, d] -= impulse * normal[d] * best_w[q] / mm[a]
+                vm[a, d] -= kick * best_w[q] / mm[a]
                 xm[a, d] -= shift * normal[d] * best_w[q] / mm[a]
-    return count, total
+    return count, total, total_t
 
 
 @njit(cache=True)
@@ -306,7 +323,12 @@ class _SlaveContact:
     #: Split quadrilateral facets along both diagonals (:data:`FACET_ENVELOPE`).
     envelope = False
 
-    def __init__(self, solid, facet_tags, master_tags, slave_nodes=()):
+    def __init__(self, solid, facet_tags, master_tags, slave_nodes=(), *, friction=0.0):
+        friction = float(friction)
+        if not (math.isfinite(friction) and friction >= 0.0):
+            raise ValueError(f"friction = {friction!r}: the Coulomb coefficient must be a "
+                             "finite number >= 0 (0: frictionless)")
+        self.friction = friction
         self.solid = solid
         self.surface = CouplingSurface(solid, facet_tags, master_tags)
         slave_nodes = np.asarray(slave_nodes, dtype=np.int64)
@@ -336,7 +358,8 @@ class _SlaveContact:
         raise NotImplementedError
 
     def _sweep(self, dt, apply):
-        """One sweep (collective): (count, impulse), the same on every rank."""
+        """One sweep (collective): (count, normal impulse, tangential impulse), the same
+        on every rank."""
         solid = self.solid
         centre, size, radius, normal = self.surface.geometry(solid.x)
         xm, vm = self.nodes.gather(solid.x), self.nodes.gather(solid.v)
@@ -344,14 +367,14 @@ class _SlaveContact:
         reach = radius + (1.0 + EDGE_TOL) * size
         xs, vs, ms, slaves, own, write_back = self._slaves(xm, vm, centre, reach, normal,
                                                            radius)
-        count, impulse = push_back(xs, vs, ms, slaves, own, xm, vm, self._mass,
-                                   self._simplices, self._simplex_facet, normal, size, dt,
-                                   apply)
+        count, impulse, tangential = push_back(
+            xs, vs, ms, slaves, own, xm, vm, self._mass, self._simplices,
+            self._simplex_facet, normal, size, dt, apply, self.friction)
         if apply and count:
             self.nodes.scatter(xm, solid.x)
             self.nodes.scatter(vm, solid.v)
             write_back(xs, vs)
-        return count, impulse
+        return count, impulse, tangential
 
     def penetrations(self):
         """Number of slave points behind a master facet (within one facet size)."""
@@ -362,22 +385,24 @@ class _SlaveContact:
         step dt).
 
         Diagnostics: ``penetrations`` (count before the correction), ``sweeps``,
-        ``remaining`` (count after it, 0 unless MAX_SWEEPS ran out) and ``impulse`` (sum
-        of the normal impulses, N s).
+        ``remaining`` (count after it, 0 unless MAX_SWEEPS ran out), ``impulse`` (sum
+        of the normal impulses, N s) and ``friction_impulse`` (sum of the tangential
+        ones).
         """
-        before, impulse, sweeps = None, 0.0, 0
+        before, impulse, friction_impulse, sweeps = None, 0.0, 0.0, 0
         count = 1
         while count and sweeps < MAX_SWEEPS:
-            count, j = self._sweep(dt, True)
+            count, j, jt = self._sweep(dt, True)
             before = count if before is None else before
             impulse += j
+            friction_impulse += jt
             sweeps += 1
         remaining = self.penetrations() if count else 0
         if remaining and self.solid.comm.rank == 0:
             logger.warning("%d slaves still behind master facets after %d sweeps at t = %.4e s",
                            remaining, sweeps, self.solid.t)
         self.diagnostics = {"penetrations": before, "sweeps": sweeps, "remaining": remaining,
-                            "impulse": impulse}
+                            "impulse": impulse, "friction_impulse": friction_impulse}
 
 
 class MasterSlaveCoupling(_SlaveContact):
@@ -385,8 +410,9 @@ class MasterSlaveCoupling(_SlaveContact):
 
     No force passes between particles and mesh; a particle found behind a tagged facet
     after the drift is pushed back onto it by a normal impulse, the opposite impulse going
-    to the facet's nodes (frictionless, momentum exact). Under MPI the particles near the
-    surface are gathered on every rank each sweep (:class:`_SlaveContact`).
+    to the facet's nodes (momentum exact; with ``friction``, Coulomb's tangential impulse
+    besides, :func:`push_back`). Under MPI the particles near the surface are gathered on
+    every rank each sweep (:class:`_SlaveContact`).
 
     Args:
         solid: The :class:`~dolfinx_sph.fe.ExplicitSolid`.
@@ -394,21 +420,23 @@ class MasterSlaveCoupling(_SlaveContact):
             :class:`~dolfinx_sph.parallel.DistributedSPH` on the solid's communicator.
         facet_tags: Facet meshtags of the solid's mesh.
         tags: Tag or tags of the exterior facets the particles may hit.
+        friction: Coulomb coefficient mu >= 0 of the contact (0: frictionless).
 
     Raises:
-        ValueError: a tag marks no facet, tagged facets are interior ones, or the solid
-            is distributed and the particles are not.
+        ValueError: a tag marks no facet, tagged facets are interior ones, the solid
+            is distributed and the particles are not, or friction is negative or not
+            finite.
     """
 
     envelope = True
 
-    def __init__(self, solid, particles, facet_tags, tags):
+    def __init__(self, solid, particles, facet_tags, tags, *, friction=0.0):
         if solid.comm.size > 1 and getattr(particles, "comm", None) is None:
             raise ValueError("the solid is distributed over "
                              f"{solid.comm.size} ranks but the particles are not: wrap "
                              "them in dolfinx_sph.parallel.DistributedSPH on the "
                              "solid's communicator")
-        super().__init__(solid, facet_tags, tags)
+        super().__init__(solid, facet_tags, tags, friction=friction)
         self.particles = particles
         self._solver = getattr(particles, "solver", particles)
 
@@ -454,7 +482,8 @@ class MasterSlaveCoupling(_SlaveContact):
 
 
 class FacetContact(_SlaveContact):
-    """Frictionless node-to-facet contact between two tagged surfaces of one mesh.
+    """Node-to-facet contact between two tagged surfaces of one mesh, frictionless by
+    default.
 
     The nodes of the slave facets are the slaves; the master facets may belong to the same
     body or to another body of the same mesh (``Simulation`` drives one solid). For a
@@ -465,14 +494,17 @@ class FacetContact(_SlaveContact):
         facet_tags: Facet meshtags of the solid's mesh.
         slave_tags: Tag or tags of the facets whose nodes are the slaves.
         master_tags: Tag or tags of the exterior facets they must not cross.
+        friction: Coulomb coefficient mu >= 0 (:func:`push_back`; 0: frictionless).
 
     Raises:
-        ValueError: a tag marks no facet, or tagged master facets are interior ones.
+        ValueError: a tag marks no facet, tagged master facets are interior ones, or
+            friction is negative or not finite.
     """
 
-    def __init__(self, solid, facet_tags, slave_tags, master_tags):
+    def __init__(self, solid, facet_tags, slave_tags, master_tags, *, friction=0.0):
         super().__init__(solid, facet_tags, master_tags,
-                         slave_nodes=solid.facet_nodes(facet_tags, slave_tags))
+                         slave_nodes=solid.facet_nodes(facet_tags, slave_tags),
+                         friction=friction)
 
     def _slaves(self, xm, vm, centre, reach, normal, radius):
         # the slaves are nodes of the set: one array, the node itself is never its master
