@@ -83,6 +83,12 @@ def parse_args(argv=None):
                         help="matching and plain hybrid: move any particle found inside "
                              "a cell after a step back to the surface (the coupling's "
                              "push_back option, docs/impact_sphere.md)")
+    parser.add_argument("--friction", type=float, default=None, metavar="MU",
+                        help="Coulomb coefficient of the ball-target contact: matching "
+                             "and plain hybrid cap the virtual pairs' shear (default: it "
+                             "passes whole), master-slave adds the tangential impulse "
+                             "(default frictionless); fe-only's penalty contact stays "
+                             "frictionless (docs/coupling.md)")
     args = parser.parse_args(argv)
     cells, ratio, t_end = (QUICK if args.quick else FULL)[args.dim]
     args.resolution = args.resolution or cells
@@ -92,6 +98,8 @@ def parse_args(argv=None):
         parser.error(f"--resolution {args.resolution}: need at least 4 cells per diameter")
     if not 1.0 <= args.ratio <= 8.0:
         parser.error(f"--ratio {args.ratio}: use a spacing ratio in [1, 8] (3 to 6 intended)")
+    if args.friction is not None and not (np.isfinite(args.friction) and args.friction >= 0):
+        parser.error(f"--friction {args.friction}: give a Coulomb coefficient >= 0")
     return args
 
 
@@ -99,7 +107,7 @@ class Scene:
     """The parts of one method's run and the probes that read them."""
 
     def __init__(self, method, dim, resolution, ratio, comm, *, virtual_stress="cell",
-                 push_back=False):
+                 push_back=False, friction=None):
         self.method, self.dim = method, dim
         self.material = al6061_t6()
         self.cell = 2.0 * RADIUS / resolution
@@ -151,9 +159,9 @@ class Scene:
                 self.particles = SPHSolver(ball, MaterialTable([self.material]))
                 kind = {"matching": MatchingDegreeCoupling, "plain-hybrid": PlainHybridCoupling,
                         "master-slave": MasterSlaveCoupling}[method]
-                options = {} if method == "master-slave" else {
+                options = {"friction": friction or 0.0} if method == "master-slave" else {
                     "mode": "contact", "virtual_stress": virtual_stress,
-                    "push_back": push_back}
+                    "push_back": push_back, "friction": friction}
                 couplings = [kind(self.solid, self.particles, self.tags, IMPACT_FACE,
                                   **options)]
         self.couplings = couplings
@@ -229,7 +237,8 @@ class Scene:
 def run(method, args, comm):
     """One method's run; returns its summary dict."""
     scene = Scene(method, args.dim, args.resolution, args.ratio, comm,
-                  virtual_stress=args.virtual_stress, push_back=args.push_back)
+                  virtual_stress=args.virtual_stress, push_back=args.push_back,
+                  friction=args.friction)
     folder = os.path.join(args.output, f"{args.dim}d", method)
     os.makedirs(folder, exist_ok=True)
     mesh_out = XDMFOutput(scene.solid, os.path.join(folder, "mesh.xdmf"),
@@ -278,6 +287,7 @@ def run(method, args, comm):
                header=",".join(columns), comments="")
     summary = summarise(scene, history, wall)
     summary["stopped"] = stopped
+    summary["friction"] = None if method == "fe-only" else args.friction
     with open(os.path.join(folder, "summary.json"), "w") as out:
         json.dump(summary, out, indent=1)
     snapshot(scene, os.path.join(folder, "snapshot.png"))

@@ -27,12 +27,14 @@ C_BAR = float(np.sqrt(E / RHO))  # bar wave speed, m/s
 
 
 def scene(*, n=8, ratio=2.0, speed=100.0, fe_speed=0.0, cls=MatchingDegreeCoupling,
-          gap=0.5, comm=COMM, distributed=None, **options):
+          gap=0.5, slide=0.0, comm=COMM, distributed=None, **options):
     """Square FE block [0, SIZE]^2 (n x n quads, right face tag 2) and a particle block to
-    its right moving at -speed; particle spacing = cell size / ratio."""
+    its right moving at -speed (and at slide along the face); particle spacing = cell
+    size / ratio."""
     solid, sph, tags = block_and_particles(size=SIZE, n=n, ratio=ratio, speed=speed,
                                            material=elastic(RHO, E, NU), fe_speed=fe_speed,
-                                           gap=gap, comm=comm, distributed=distributed)
+                                           gap=gap, slide=slide, comm=comm,
+                                           distributed=distributed)
     return solid, sph, cls(solid, sph, tags, 2, **options), tags
 
 
@@ -152,6 +154,10 @@ def test_bad_input_names_the_fix():
         MatchingDegreeCoupling(solid, sph, tags, 2, virtual_density="solid")
     with pytest.raises(ValueError, match="virtual_stress"):
         MatchingDegreeCoupling(solid, sph, tags, 2, virtual_stress="nodes")
+    with pytest.raises(ValueError, match="friction = -0.1: the Coulomb coefficient"):
+        MatchingDegreeCoupling(solid, sph, tags, 2, mode="contact", friction=-0.1)
+    with pytest.raises(ValueError, match="a tied interface does not slide"):
+        MatchingDegreeCoupling(solid, sph, tags, 2, friction=0.2)
     mesh = solid.mesh
     fdim = mesh.topology.dim - 1
     interior = dolfinx.mesh.locate_entities(mesh, fdim, lambda x: np.isclose(x[0], 0.5 * SIZE))
@@ -266,6 +272,54 @@ def test_contact_interface_separates_under_tension(bar_pulses):
     assert pull["reflected"] == pytest.approx(1.0, abs=0.05)
 
 
+def sliding_contact(friction):
+    """The particle block driven onto the FE block at 100 m/s while sliding along its face
+    at 50 m/s, contact mode, 4 us: (the particles' momentum change, the total momentum
+    change over the scale of the momenta, the energy drift over the initial kinetic
+    energy, the most particles capped in a step)."""
+    solid, sph, coupling, _ = scene(slide=50.0, mode="contact", friction=friction)
+    sim = Simulation(solid=solid, particles=sph, couplings=[coupling])
+    ps = solver_particles(sph)
+    no = ps.n_owned
+    momentum0, total0 = ps.m[:no] @ ps.v[:no], sim.momentum()
+    energy0 = sim.energy()
+    scale = global_sum(COMM, np.sum(ps.m[:no] * np.linalg.norm(ps.v[:no], axis=1)))
+    capped = [0]
+
+    def record(s):
+        capped[0] = max(capped[0], coupling.diagnostics.get("friction_capped", 0))
+
+    sim.run(4e-6, callback=record)
+    change = np.array([global_sum(COMM, value) for value in ps.m[:no] @ ps.v[:no]
+                       - momentum0])
+    energy = sim.energy()
+    return (change, np.abs(sim.momentum() - total0).max() / scale,
+            abs(energy["total"] - energy0["total"]) / energy0["sph_kinetic"], capped[0])
+
+
+def test_contact_friction_caps_the_shear_at_mu_times_the_normal_force():
+    """Sliding contact (:func:`sliding_contact`). The only force on the particle block from
+    outside is the virtual pairs', so its momentum change along the face over the one
+    across it is the contact's friction ratio. Frictionless (mu = 0) it is 0 (measured
+    8e-4: the face tilts as the block deforms); at mu = 0.1 the particles slide, capped at
+    every step, and it is -mu (measured -0.0969); with friction=None the pairs' shear
+    passes whole (measured -0.216, stickier than mu = 0.1). Momentum is exact, and the
+    energy balance closes with the cut's work given back to the internal energies
+    (drift 8.3e-4 of the kinetic energy at mu = 0, as 1.05e-3 without friction; leaving
+    that work out, 0.118)."""
+    ratios = {}
+    for mu in (None, 0.0, 0.1):
+        change, momentum, drift, capped = sliding_contact(mu)
+        assert change[0] > 0.0  # pushed back
+        ratios[mu] = change[1] / change[0]
+        assert momentum <= 1e-12
+        assert drift <= 2e-3
+        assert (capped > 0) == (mu is not None)
+    assert abs(ratios[0.0]) <= 0.005
+    assert -0.1 * (1.0 + 1e-9) <= ratios[0.1] <= -0.09
+    assert ratios[None] < -0.15
+
+
 def test_separation_and_recompaction_between_two_walls():
     """A particle block between two FE blocks fixed at their outer faces, contact mode on
     both inner faces: it hits the right block, bounces off, crosses the gap and hits the
@@ -355,17 +409,22 @@ def test_distributed_coupling_matches_serial(cls, transfer):
     assert_agree(par, ref)
 
 
-@pytest.mark.parametrize("virtual_stress", ["cell", "particles"])
-def test_distributed_contact_mode_matches_serial(virtual_stress):
+@pytest.mark.parametrize("options", [{"virtual_stress": "cell"},
+                                     {"virtual_stress": "particles"},
+                                     {"friction": 0.1, "slide": 30.0}],
+                         ids=["cell", "particles", "friction"])
+def test_distributed_contact_mode_matches_serial(options):
     """Contact mode through the rebound (8 us): the virtual particles that the particles
     pull are dropped, under MPI by their owner on the reaction summed over the copies; the
     same particles are dropped at every step as serially, with the same reactions. With
     the particles' stress the owner sums its copies' Shepard sums: every real particle
-    counted once on any partition."""
+    counted once on any partition. With friction (the particles sliding along the face)
+    each rank caps its owned particles' shear and the cuts return with the reactions on
+    the copies."""
     par = collision_history(COMM, True, MatchingDegreeCoupling, "surface", 8e-6, "contact",
-                            virtual_stress=virtual_stress)
+                            **options)
     ref = collision_history(MPI.COMM_SELF, False, MatchingDegreeCoupling, "surface", 8e-6,
-                            "contact", virtual_stress=virtual_stress)
+                            "contact", **options)
     assert ref["virtual"].min() < ref["virtual"].max()  # some were dropped
     assert_agree(par, ref)
 

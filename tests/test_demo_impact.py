@@ -125,3 +125,19 @@ def test_push_back_keeps_the_crater_lip_free_of_particles(tmp_path, record_prope
     assert momentum[True] == pytest.approx(momentum[False], rel=1e-4)
     assert pushed["v_target_end"] == pytest.approx(alone["v_target_end"], rel=0.01)
     assert pushed["energy_error"] < 1e-3
+
+
+@serial
+def test_friction_option_reaches_the_couplings_and_is_checked():
+    """--friction MU: the matching coupling caps its pairs' shear with it, master-slave
+    takes it as its Coulomb coefficient; a negative one is refused before any run."""
+    demo = load_script("demos", "impact_sphere")
+    with pytest.raises(SystemExit):
+        demo.parse_args(["--quick", "--friction", "-0.1"])
+    args = demo.parse_args(["--quick", "--friction", "0.2"])
+    for method in ("matching", "master-slave"):
+        scene = demo.Scene(method, 2, args.resolution, args.ratio, MPI.COMM_WORLD,
+                           friction=args.friction)
+        assert scene.couplings[0].friction == 0.2
+    default = demo.Scene("master-slave", 2, args.resolution, args.ratio, MPI.COMM_WORLD)
+    assert default.couplings[0].friction == 0.0

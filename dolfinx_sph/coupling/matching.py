@@ -73,9 +73,15 @@ def _check_options(k, beta, mode, friction):
     if mode not in MODES:
         raise ValueError(f"mode = {mode!r} is not one of {MODES}: pass mode='tied' or "
                          "mode='contact'")
-    if friction != 0.0:
-        raise ValueError(f"friction = {friction}: friction is not implemented; pass "
-                         "friction=0.0 (pair shear passes in both modes)")
+    if friction is None:
+        return
+    if not (np.isfinite(float(friction)) and friction >= 0.0):
+        raise ValueError(f"friction = {friction!r}: the Coulomb coefficient must be a "
+                         "finite number >= 0 (0: frictionless; None: the pairs' shear "
+                         "passes whole)")
+    if mode != "contact":
+        raise ValueError(f"friction = {friction!r} with mode = {mode!r}: a tied interface "
+                         "does not slide; pass mode='contact' or leave friction=None")
 
 
 class MatchingDegreeCoupling:
@@ -93,12 +99,16 @@ class MatchingDegreeCoupling:
             particle touches make virtual particles (:data:`CONTACT_REACH`), and those
             that the particles pull towards them are dropped for the step, so the sides
             separate.
-        friction: Must be 0 (not implemented).
+        friction: None (default): the shear of the virtual pairs passes whole, as in the
+            published method (a contact that sticks as far as the pairs' shear holds);
+            mu >= 0, contact mode only: Coulomb friction, each touching particle's
+            tangential force from the virtual particles capped at mu times its normal
+            force (0: frictionless; :class:`~dolfinx_sph.sph.Sources`' ``friction``).
         count_penetrations: Count real particles inside FE cells every step (diagnostic).
         push_back: After each drift, put the real particles found inside FE cells back
             onto the coupling facets they crossed, with the momentum-conserving normal
             impulse of :class:`~dolfinx_sph.coupling.MasterSlaveCoupling` (its push-back,
-            for those particles only). A safety net where the pair forces cannot keep a
+            for those particles only; with ``friction``, its Coulomb impulse too). A safety net where the pair forces cannot keep a
             particle out: a face folded into a sharp corner (the crater lip of the seed
             impact, docs/impact_sphere.md). Costs one point-in-cell test of the particles
             over the mesh per step.
@@ -137,7 +147,7 @@ class MatchingDegreeCoupling:
     transfer = "surface"
 
     def __init__(self, solid, particles, facet_tags, tags, *, k=1.5, beta=1.0, mode="tied",
-                 friction=0.0, count_penetrations=False, push_back=False, transfer=None,
+                 friction=None, count_penetrations=False, push_back=False, transfer=None,
                  virtual_density="cell", virtual_stress="cell"):
         _check_options(k, beta, mode, friction)
         if virtual_density not in VIRTUAL_DENSITIES:
@@ -161,6 +171,7 @@ class MatchingDegreeCoupling:
         self.particles = particles
         self._solver = getattr(particles, "solver", particles)
         self.k, self.beta, self.mode = float(k), float(beta), mode
+        self.friction = None if friction is None else float(friction)
         self.count_penetrations = bool(count_penetrations)
         self.comm = solid.comm
         self._parallel = self.comm.size > 1
@@ -413,7 +424,8 @@ class MatchingDegreeCoupling:
         if self.consistent:
             options.update(consistent=True, normal=normal)
         if self.mode == "contact":
-            options.update(face=face, normal=normal, reach=CONTACT_REACH)
+            options.update(face=face, normal=normal, reach=CONTACT_REACH,
+                           friction=self.friction)
         return options
 
     def _send(self, sources):
@@ -433,7 +445,8 @@ class MatchingDegreeCoupling:
         fields = {name: getattr(sources, name) for name in names}
         received, route = send_to_boxes(self.comm, fields, 0.5 * SUPPORT * (sources.h + h.max()),
                                         lo, hi, check=False)
-        return Sources(**received, reach=sources.reach, consistent=sources.consistent), route
+        return Sources(**received, reach=sources.reach, consistent=sources.consistent,
+                       friction=sources.friction), route
 
     def kinematic_sources(self):
         """The step's virtual particles moved with the mesh: x_{n+1}, v_{n+1/2}.
@@ -604,6 +617,9 @@ class MatchingDegreeCoupling:
                               power_transfer.sum(), *force.sum(axis=0), n])
         else:
             local = np.zeros(4 + self.dim + 1)
+        if self.friction is not None:
+            # the particles whose shear the friction capped, the sum of the cut forces
+            local = np.concatenate([local, np.array(self._solver.source_friction, float)])
         if self._parallel:
             # f_nodes holds partial sums on ghost nodes, whose velocity is the owner's: the
             # sum over all local nodes of all ranks counts every contribution once
@@ -612,13 +628,16 @@ class MatchingDegreeCoupling:
         self.diagnostics = {
             "active_facets": len(self._active),
             "eps_histogram": np.bincount(eps, minlength=2)[1:] if len(eps) else np.zeros(1, int),
-            "virtual_particles": int(local[-1]),
+            "virtual_particles": int(local[4 + self.dim]),
             "force": local[4:4 + self.dim].copy(),
             "power_virtual": float(local[0]),
             "power_abs": float(local[1]),
             "power_nodes": float(local[2]),
             "power_transfer": float(local[3]),
         }
+        if self.friction is not None:
+            self.diagnostics.update(friction_capped=int(local[5 + self.dim]),
+                                    friction_cut=float(local[6 + self.dim]))
         if self.count_penetrations:
             self.diagnostics["penetrations"] = self.penetrations()
 
@@ -784,10 +803,12 @@ def count_inside(solid, ps, simplices):
 
 class _PushBack(MasterSlaveCoupling):
     """The push-back of :class:`MasterSlaveCoupling` against a matching coupling's facets,
-    for the particles found inside FE cells only (:func:`inside_cells`)."""
+    for the particles found inside FE cells only (:func:`inside_cells`), with the
+    coupling's friction (none when it has none)."""
 
     def __init__(self, coupling, facet_tags, tags):
-        super().__init__(coupling.solid, coupling.particles, facet_tags, tags)
+        super().__init__(coupling.solid, coupling.particles, facet_tags, tags,
+                         friction=coupling.friction or 0.0)
         self._cell_simplices = coupling._simplices
         self._inside = None
 

@@ -70,10 +70,10 @@ def solver_particles(particles):
 
 
 def block_and_particles(*, size, n, ratio, speed, material, fe_speed=0.0, gap=0.5,
-                        comm=MPI.COMM_WORLD, distributed=None):
+                        slide=0.0, comm=MPI.COMM_WORLD, distributed=None):
     """Square FE block [0, size]^2 (n x n quads; left face tag 1, right face tag 2) and a
     particle block to its right, spacing cell size / ratio, starting ``gap`` spacings from
-    the right face and moving at -speed along x.
+    the right face and moving at -speed along x (and at ``slide`` along y, along the face).
 
     Args:
         comm: communicator of the mesh and the particles; on more than one rank the
@@ -91,7 +91,7 @@ def block_and_particles(*, size, n, ratio, speed, material, fe_speed=0.0, gap=0.
     solid.set_initial_velocity([fe_speed, 0.0])
     dx = size / n / ratio
     ps = box([size + gap * dx, 0.0], [size + gap * dx + 0.6 * size, size], dx, material.rho0,
-             velocity=[-speed, 0.0])
+             velocity=[-speed, slide])
     return solid, particle_solver(ps, MaterialTable([material]), comm=comm,
                                   distributed=distributed), tags
 

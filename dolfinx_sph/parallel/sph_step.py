@@ -33,9 +33,10 @@ logger = logging.getLogger(__name__)
 #: Ghost fields refreshed after the drift (the kinematic pass reads them).
 MOTION_FIELDS = ("x", "v")
 #: Per-particle arrays of the solver that the layer carries through a re-plan between the
-#: force pass and the material update: the accelerations (owned) and the force pass's
-#: positions and velocities (owned and ghosts: the pair work is evaluated at them).
-CARRIED = ("acc", "x_force", "v_force")
+#: force pass and the material update: the accelerations (owned), the force pass's
+#: positions and velocities (owned and ghosts: the pair work is evaluated at them) and the
+#: friction cut of a contact (owned; SPHSolver.friction_cut).
+CARRIED = ("acc", "x_force", "v_force", "friction_cut")
 #: Ghost fields refreshed after the material update (the force pass reads them; e enters
 #: the artificial conductivity).
 MATERIAL_FIELDS = ("rho", "h", "e", "p", "c", "S")
@@ -124,12 +125,17 @@ class DistributedSPH:
         self.layer.owned("acc")[:] = solver.acc
         self.layer.owned("x_force")[:] = x_force[:no]
         self.layer.owned("v_force")[:] = v_force[:no]
+        friction = solver.friction_cut is not None
+        if friction:
+            self.layer.owned("friction_cut")[:] = solver.friction_cut
         self._rebuilt = self.layer.refresh(MOTION_FIELDS)
         if self._rebuilt:
             solver.ps.set_fields(self.layer.fields, n_owned=self.layer.n_owned)
             self.layer.adopt(self._storage())
             solver.invalidate_neighbours()
-            solver.set_force_state(self.layer.fields["x_force"], self.layer.fields["v_force"])
+            solver.set_force_state(
+                self.layer.fields["x_force"], self.layer.fields["v_force"],
+                friction_cut=self.layer.fields["friction_cut"] if friction else None)
 
     def update_material(self, dt, *, sources=None):
         """Owned rho, e, h, S, p, c, then the ghosts' material fields (collective)."""
@@ -182,7 +188,8 @@ class DistributedSPH:
         dim = self.solver.ps.dim
         fields = checkpoint_particles(data)
         n = len(fields["x"])
-        fields.update(x_force=np.zeros((n, dim)), v_force=np.zeros((n, dim)))
+        # the force-pass arrays are made anew by the next step
+        fields.update({name: np.zeros((n, dim)) for name in CARRIED if name not in fields})
         self.layer = DistributedParticles(self.comm, fields, **self._layer_options)
         layer_fields = dict(self.layer.fields, acc=self.layer.owned("acc"))
         self.solver.restore_state(data, fields=layer_fields)

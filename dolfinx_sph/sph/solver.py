@@ -143,10 +143,18 @@ class Sources:
             lattices lambda_i = 1. The factor scales the stress part of the pair on both
             sides (not the artificial viscosity, which damps approach), so momentum and the
             pair work stay exact. Needs ``normal``.
+        friction: Coulomb coefficient mu >= 0 of a contact, or None (the pairs' shear
+            passes whole). With mu, the tangential part (across the mean normal n_i of
+            its sources) of each particle's resultant from its sources is capped at mu
+            times its normal part, which may not pull (compression only): the part cut
+            off is taken from the particle and given back to its sources in equal shares
+            (momentum exact), and its work on their relative motion goes to the internal
+            energies, half on each side (the pair work's split), so the energy balance
+            still closes. Needs ``normal``.
     """
 
     def __init__(self, x, v, m, rho, h, c, p, S=None, *, want_energy=False, face=None,
-                 normal=None, reach=0.5, consistent=False):
+                 normal=None, reach=0.5, consistent=False, friction=None):
         self.x = np.ascontiguousarray(x, dtype=np.float64)
         n, dim = self.x.shape
         self.v = np.ascontiguousarray(v, dtype=np.float64).reshape(n, dim)
@@ -162,14 +170,15 @@ class Sources:
         #: The Sources of the last force pass that these are the moved copy of (same
         #: sources, same order), or None: with it the pair work is exact.
         self.previous = None
-        if normal is None and (face is not None or consistent):
-            raise ValueError("Sources: face (contact) and consistent need the normal of "
-                             "the surface behind each source: pass normal too")
+        if normal is None and (face is not None or consistent or friction is not None):
+            raise ValueError("Sources: face (contact), consistent and friction need the "
+                             "normal of the surface behind each source: pass normal too")
         self.face = None if face is None else np.ascontiguousarray(face, dtype=np.float64)
         self.normal = (None if normal is None
                        else np.ascontiguousarray(normal, dtype=np.float64))
         self.reach = float(reach)
         self.consistent = bool(consistent)
+        self.friction = None if friction is None else float(friction)
         if n and ((self.m <= 0).any() or (self.rho <= 0).any() or (self.h <= 0).any()):
             raise ValueError("Sources: every source needs m > 0, rho > 0 and h > 0")
 
@@ -305,6 +314,12 @@ class SPHSolver:
         # to them; None: no force pass at the current positions)
         self._particle_rates = None
         self._source_pairs = None  # _SourcePairs of the last force pass
+        #: (particles whose shear a Sources.friction capped, sum of the cut forces, N) in
+        #: the last force pass
+        self.source_friction = (0, 0.0)
+        #: (n_owned, dim) force the Sources.friction cap took off each owned particle in
+        #: the last force pass (None: no friction); the material pass gives its work back
+        self.friction_cut = None
         self._pairs = None  # the force pass's pairs inside the support (PairRecord)
         self._pairs_list = None  # the neighbour list they were recorded over
         self._scatter = None  # ScatterBuffers of the half passes
@@ -454,6 +469,7 @@ class SPHSolver:
         Raises:
             RuntimeError: sources_only without a pass with sources before it.
         """
+        self.source_friction, self.friction_cut = (0, 0.0), None
         if sources_only:
             return self._redo_source_forces(sources)
         self._update_neighbours(False)
@@ -563,6 +579,7 @@ class SPHSolver:
         off, ind = self._contact_gate(off, ind, ps.x, s, True)
         scale = self._source_scale(ps.x, off, ind, s, s.x[:, :dim])
         parts = self._source_parts(scale, use_R, Ps, Rs)
+        acc_before = self.acc.copy() if s.friction is not None else None
         for part in parts:
             acc = self.acc if part.scale is None else np.zeros_like(self.acc)
             force_pass(self.kernel, dim, no, off, ind,
@@ -575,6 +592,8 @@ class SPHSolver:
         # sources <- owned (reaction): the factor of particle j scales its mass in the pair;
         # the same pairs seen from the sources (the pair criterion and the gate are
         # symmetric), kept with the factors for the material pass at these positions
+        if acc_before is not None:
+            self._coulomb_cap(s, off, ind, self.acc - acc_before)
         pairs = _SourcePairs(s, off, ind, *transpose_csr(off, ind, len(s)), scale)
         self._source_pairs = pairs
         force = np.zeros((len(s), dim))
@@ -585,7 +604,54 @@ class SPHSolver:
                        part.P, part.R, ps.e, ps.p,
                        part.alpha, part.beta, part.use_R, nexp, inv_wdp, 0.0, 0.0,
                        force, np.zeros(1), np.zeros((1, dim)), True, True)
+        if acc_before is not None:
+            shares = self._friction_shares(off, ind)
+            for d in range(dim):
+                force[:, d] += np.bincount(ind, weights=shares[:, d], minlength=len(s))
         return force
+
+    def _coulomb_cap(self, s, off, ind, acc_sources):
+        """Coulomb's cap on each owned particle's resultant from its sources
+        (Sources.friction), applied to the accelerations in place.
+
+        Args:
+            s: the Sources; off, ind: the (gated) pairs of the owned particles with them.
+            acc_sources: (n_owned, dim) the acceleration the sources gave each particle.
+
+        Sets :attr:`friction_cut` and :attr:`source_friction`.
+        """
+        ps = self.ps
+        dim = ps.dim
+        no = ps.n_owned
+        counts = np.diff(off)
+        pair_rows = np.repeat(np.arange(no), counts)
+        normal = np.zeros((no, dim))  # (bincount of nothing is integer)
+        for d in range(dim):
+            normal[:, d] = np.bincount(pair_rows, weights=s.normal[ind, d], minlength=no)
+        size = np.linalg.norm(normal, axis=1)
+        # a particle whose sources' normals cancel (a sharp corner) has no plane to slide on
+        ok = size > 1e-6 * np.maximum(counts, 1)
+        normal[ok] /= size[ok, None]
+        normal[~ok] = 0.0
+        force = ps.m[:no, None] * acc_sources[:no]
+        push = np.einsum("id,id->i", force, normal)
+        shear = force - push[:, None] * normal
+        magnitude = np.linalg.norm(shear, axis=1)
+        allowed = s.friction * np.maximum(push, 0.0)
+        over = ok & (magnitude > allowed)
+        cut = np.zeros((no, dim))
+        cut[over] = (1.0 - allowed[over] / magnitude[over])[:, None] * shear[over]
+        self.acc[:no] -= cut / ps.m[:no, None]
+        self.friction_cut = cut
+        self.source_friction = (int(np.count_nonzero(over)),
+                                float(np.linalg.norm(cut, axis=1).sum()))
+
+    def _friction_shares(self, off, ind):
+        """(len(ind), dim) the share of its particle's :attr:`friction_cut` on each source
+        pair (off, ind): equal shares, the pair's source taking the opposite."""
+        counts = np.diff(off)
+        pair_rows = np.repeat(np.arange(len(counts)), counts)
+        return self.friction_cut[pair_rows] / counts[pair_rows, None]
 
     def _source_parts(self, scale, use_R, Ps, Rs):
         """The pair terms of the source passes: all in one part, or with the consistency
@@ -713,7 +779,7 @@ class SPHSolver:
         ghosts), or None before it or after the material update that consumed it."""
         return None if self._x_old is None else (self._x_old, self._v_old)
 
-    def set_force_state(self, x, v):
+    def set_force_state(self, x, v, *, friction_cut=None):
         """Give the force pass's positions and velocities of the current particles, after
         they were replaced between the force pass and the material update (an MPI re-plan
         carries them with the particles, ghosts included; a state matched from this rank's
@@ -721,6 +787,8 @@ class SPHSolver:
 
         Args:
             x, v: (n, dim) arrays in the current order of ``ps`` (owned then ghosts).
+            friction_cut: (n_owned, dim) the :attr:`friction_cut` of the force pass in the
+                current order, or None (no friction).
         """
         ps = self.ps
         x = np.array(x, dtype=np.float64)
@@ -730,6 +798,8 @@ class SPHSolver:
                              f"{ps.x.shape} of the particles' positions; got {x.shape}, "
                              f"{v.shape}")
         self._x_old, self._v_old = x, v
+        self.friction_cut = (None if friction_cut is None else
+                             np.array(friction_cut[:ps.n_owned], dtype=np.float64))
         # recorded over the particles before the re-plan
         self._pairs_list = None
         self._source_pairs = None
@@ -812,6 +882,18 @@ class SPHSolver:
                     total += part.scale.reshape((-1,) + (1,) * (rate.ndim - 1)) * rate
             elif part.pressure is not None:
                 self._work += out[0]
+        friction_work = None
+        if self.friction_cut is not None:
+            friction = self._friction_shares(off, ind)
+            # the friction cuts (-f on the particle, +f on the source) take the power
+            # -f . (v_i - v_s) over the kick (mid-step velocities, as the pair work): it
+            # goes back to the two sides' e, half each
+            pair_rows = np.repeat(np.arange(no), np.diff(off))
+            relative = (0.5 * (self._v_old[pair_rows] + ps.v[pair_rows])
+                        - 0.5 * (vs_old[ind] + s.v[ind]))
+            friction_work = np.einsum("kd,kd->k", friction, relative)
+            self._work += 0.5 * np.bincount(pair_rows, weights=friction_work,
+                                            minlength=no) / ps.m[:no]
         if s.energy is not None:
             # the same pairs seen from the sources (their stress, the particles' motion)
             ns = len(s)
@@ -827,6 +909,9 @@ class SPHSolver:
                               True, False, part.alpha, part.beta, part.use_R, nexp, inv_wdp,
                               s.energy, np.zeros(ns), np.zeros((ns, 3, 3)), np.zeros(ns),
                               True, False)
+            if friction_work is not None:
+                s.energy += 0.5 * np.bincount(ind, weights=friction_work,
+                                              minlength=ns) / s.m
             s.energy *= self._dt_kick  # over the same interval as the particles' e
 
     def _image_material_pass(self, inv_wdp):
