@@ -10,8 +10,8 @@ Methods:
     matching      matching-degree virtual particles (contact mode: the sides may separate)
     plain-hybrid  one virtual particle per cell (eps = 1)
     master-slave  particles pushed back from the facets (no pair forces)
-    fe-only       both bodies meshed, elastic frictionless node-to-facet contact both
-                  ways (penalty springs, no damping)
+    fe-only       both bodies meshed, elastic node-to-facet contact both ways (penalty
+                  springs, no damping; frictionless unless --friction)
     sph-only      both bodies particles, at a spacing that costs about the coupled run
 
 Each run writes ``OUTPUT/<dim>d/<method>/``: history.csv, summary.json, snapshot.png and
@@ -86,9 +86,9 @@ def parse_args(argv=None):
     parser.add_argument("--friction", type=float, default=None, metavar="MU",
                         help="Coulomb coefficient of the ball-target contact: matching "
                              "and plain hybrid cap the virtual pairs' shear (default: it "
-                             "passes whole), master-slave adds the tangential impulse "
-                             "(default frictionless); fe-only's penalty contact stays "
-                             "frictionless (docs/coupling.md)")
+                             "passes whole), master-slave and fe-only add Coulomb's "
+                             "tangential impulse or force (default frictionless; "
+                             "docs/coupling.md)")
     args = parser.parse_args(argv)
     cells, ratio, t_end = (QUICK if args.quick else FULL)[args.dim]
     args.resolution = args.resolution or cells
@@ -151,9 +151,12 @@ class Scene:
                 gap = 0.05 * self.cell
                 self.solid.set_initial_velocity(lambda x: np.outer(down, x[1] > gap)[:dim])
                 # the publication's comparison: an elastic slip line (penalty, no damping)
+                mu = friction or 0.0
                 couplings = [
-                    PenaltyFacetContact(self.solid, self.tags, BALL_SURFACE, IMPACT_FACE),
-                    PenaltyFacetContact(self.solid, self.tags, IMPACT_FACE, BALL_SURFACE)]
+                    PenaltyFacetContact(self.solid, self.tags, BALL_SURFACE, IMPACT_FACE,
+                                        friction=mu),
+                    PenaltyFacetContact(self.solid, self.tags, IMPACT_FACE, BALL_SURFACE,
+                                        friction=mu)]
             else:
                 ball = self._ball_particles(centre, down)
                 self.particles = SPHSolver(ball, MaterialTable([self.material]))
@@ -287,7 +290,7 @@ def run(method, args, comm):
                header=",".join(columns), comments="")
     summary = summarise(scene, history, wall)
     summary["stopped"] = stopped
-    summary["friction"] = None if method == "fe-only" else args.friction
+    summary["friction"] = args.friction
     with open(os.path.join(folder, "summary.json"), "w") as out:
         json.dump(summary, out, indent=1)
     snapshot(scene, os.path.join(folder, "snapshot.png"))

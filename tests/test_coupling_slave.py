@@ -310,6 +310,53 @@ def test_two_bars_exchange_velocities(kind, record_property):
         assert drift < 0.01
 
 
+def _sliding_bars(kind, friction):
+    """The two bars free (no rollers), closing at 10 m/s and sliding past each other at
+    5 m/s, through the contact: bar 1's momentum change, the total momentum change, the
+    kinetic energy and the energy account's drift, both over the initial kinetic energy."""
+    length, cells = 0.05, 40
+    mesh, tags = two_bars(length, cells, 4)
+    solid = ExplicitSolid(mesh, elastic(RHO, E, NU))
+    solid.set_initial_velocity(lambda x: np.outer([5.0, 2.5], x[0] < length)
+                               - np.outer([5.0, 2.5], x[0] >= length))
+    contact = kind(solid, tags, 1, 2, friction=friction)
+    sim = Simulation(solid=solid, couplings=[contact])
+    centres = solid.x[solid.cells].mean(axis=1)
+    bar1 = np.zeros(solid.num_nodes, dtype=bool)
+    bar1[solid.cells[centres[:, 0] < length]] = True
+    m = solid.mass
+    p1, p0, e0 = (m[bar1, None] * solid.v[bar1]).sum(axis=0), sim.momentum(), sim.energy()
+    kinetic0 = 0.5 * float(np.sum(m[:, None] * solid.v ** 2))
+    sim.run(2.4 * length / 5000.0)
+    return ((m[bar1, None] * solid.v[bar1]).sum(axis=0) - p1,
+            np.abs(sim.momentum() - p0).max(),
+            0.5 * float(np.sum(m[:, None] * solid.v ** 2)) / kinetic0,
+            (sim.energy()["total"] - e0["total"]) / kinetic0)
+
+
+@serial
+@pytest.mark.parametrize("kind", [FacetContact, PenaltyFacetContact])
+def test_fe_contact_friction_takes_mu_times_the_normal_impulse(kind):
+    """Two bars sliding past each other at 5 m/s while they collide: bar 1's momentum
+    change along the face over the one across it is the contact's friction ratio while
+    the faces slide. Measured: frictionless 0.0008 (push-back) and 0.0013 (penalty), the
+    faces tilting as the bars deform; mu = 0.02 gives 0.0201 and 0.0206. (From mu of
+    about 0.04 on the faces stick locally and the ratio stays at 0.043: the shear the
+    bars can take during the 2 L / c_p contact.) Momentum is exact, friction takes
+    kinetic energy, and the penalty contact's energy account (its forces external work)
+    drifts as frictionless (measured 5.33e-3 against 5.41e-3)."""
+    frictionless = _sliding_bars(kind, 0.0)
+    sliding = _sliding_bars(kind, 0.02)
+    assert abs(frictionless[0][1] / frictionless[0][0]) <= 0.003
+    ratio = sliding[0][1] / sliding[0][0]
+    assert 0.9 * 0.02 <= ratio <= 0.02 + 0.003
+    for run in (frictionless, sliding):
+        assert run[1] <= 1e-12 * np.abs(run[0]).max()
+    assert sliding[2] < frictionless[2] - 0.01  # measured 0.908 / 0.928, 0.924 / 0.946
+    if kind is PenaltyFacetContact:
+        assert abs(sliding[3] - frictionless[3]) <= 1e-3
+
+
 def _bars_in_contact(kind, comm):
     """The two bars of test_two_bars_exchange_velocities (coarser) on ``comm``."""
     length, cells, v = 0.05, 40, 10.0

@@ -130,14 +130,15 @@ def test_push_back_keeps_the_crater_lip_free_of_particles(tmp_path, record_prope
 @serial
 def test_friction_option_reaches_the_couplings_and_is_checked():
     """--friction MU: the matching coupling caps its pairs' shear with it, master-slave
-    takes it as its Coulomb coefficient; a negative one is refused before any run."""
+    and fe-only's penalty contacts take it as their Coulomb coefficient; a negative one
+    is refused before any run."""
     demo = load_script("demos", "impact_sphere")
     with pytest.raises(SystemExit):
         demo.parse_args(["--quick", "--friction", "-0.1"])
     args = demo.parse_args(["--quick", "--friction", "0.2"])
-    for method in ("matching", "master-slave"):
+    for method in ("matching", "master-slave", "fe-only"):
         scene = demo.Scene(method, 2, args.resolution, args.ratio, MPI.COMM_WORLD,
                            friction=args.friction)
-        assert scene.couplings[0].friction == 0.2
+        assert all(coupling.friction == 0.2 for coupling in scene.couplings)
     default = demo.Scene("master-slave", 2, args.resolution, args.ratio, MPI.COMM_WORLD)
     assert default.couplings[0].friction == 0.0

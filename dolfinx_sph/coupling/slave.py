@@ -113,6 +113,38 @@ def _deepest(p, own, xm, simplices, simplex_facet, outward, depth, tol, lo, hi, 
 
 
 @njit(cache=True)
+def _relative_motion(v_slave, m_slave, vm, mm, nodes, weights, normal, rel):
+    """A slave against its facet point (facet shape-function weights on the nodes):
+    (w = 1 / m_s + sum_a N_a^2 / M_a, the relative normal velocity u_n, the sliding speed
+    |u_t|); rel <- u_t, the relative velocity less its normal part."""
+    inv_mass = 1.0 / m_slave
+    for q in range(nodes.shape[0]):
+        inv_mass += weights[q] * weights[q] / mm[nodes[q]]
+    approach = 0.0
+    for d in range(rel.shape[0]):
+        rel[d] = v_slave[d]
+        for q in range(nodes.shape[0]):
+            rel[d] -= weights[q] * vm[nodes[q], d]
+        approach += rel[d] * normal[d]
+    slide = 0.0
+    for d in range(rel.shape[0]):
+        rel[d] -= approach * normal[d]
+        slide += rel[d] * rel[d]
+    return inv_mass, approach, math.sqrt(slide)
+
+
+@njit(cache=True)
+def _coulomb(rel, slide, limit, stop):
+    """rel (the sliding velocity u_t, |u_t| = slide) <- Coulomb's impulse or force against
+    it, of size min(limit, stop): mu times the normal one, but no more than the one that
+    stops the sliding. Returns that size."""
+    size = min(limit, stop) if slide > 0.0 else 0.0
+    for d in range(rel.shape[0]):
+        rel[d] *= -size / slide if size > 0.0 else 0.0
+    return size
+
+
+@njit(cache=True)
 def push_back(xs, vs, ms, slaves, own, xm, vm, mm, simplices, simplex_facet, outward, depth,
               dt, apply, friction=0.0):
     """One sweep over the slaves against the master facets, split into simplices.
@@ -187,30 +219,14 @@ def push_back(xs, vs, ms, slaves, own, xm, vm, mm, simplices, simplex_facet, out
         nodes = simplices[best]
         # the normal of the chosen simplex (recomputed: it is not kept per candidate)
         _facet_normal(xm, nodes, outward[simplex_facet[best]], normal)
-        inv_mass = 1.0 / ms[i]
-        for q in range(nsv):
-            inv_mass += best_w[q] * best_w[q] / mm[nodes[q]]
-        approach = 0.0
-        for d in range(dim):
-            rel[d] = vs[i, d]
-            for q in range(nsv):
-                rel[d] -= best_w[q] * vm[nodes[q], d]
-            approach += rel[d] * normal[d]
+        inv_mass, approach, slide = _relative_motion(vs[i], ms[i], vm, mm, nodes, best_w,
+                                                     normal, rel)
         # the impulse that lands the slave on the facet at this drift, but no more than
         # stops the approach
         impulse = min(-best_gap / dt, max(0.0, -approach)) / inv_mass
         shift = (PUSH_MARGIN * depth[simplex_facet[best]] - best_gap) / inv_mass
         total += impulse
-        # Coulomb: rel becomes the tangential impulse, against the sliding
-        slide = 0.0
-        for d in range(dim):
-            rel[d] -= approach * normal[d]
-            slide += rel[d] * rel[d]
-        slide = math.sqrt(slide)
-        tangential = min(friction * impulse, slide / inv_mass) if slide > 0.0 else 0.0
-        total_t += tangential
-        for d in range(dim):
-            rel[d] *= -tangential / slide if tangential > 0.0 else 0.0
+        total_t += _coulomb(rel, slide, friction * impulse, slide / inv_mass)
         for d in range(dim):
             kick = impulse * normal[d] + rel[d]
             vs[i, d] += kick / ms[i]
@@ -520,20 +536,28 @@ DEFAULT_PENALTY = 0.1
 
 
 @njit(cache=True)
-def penalty_forces(x, slaves, k, simplices, simplex_facet, outward, depth, f):
+def penalty_forces(x, v, mass, slaves, k, simplices, simplex_facet, outward, depth,
+                   friction, dt, f):
     """Add the penalty contact forces into f: slave i behind simplex j (as in
     :func:`push_back`) gets k_i |g| n, the simplex's nodes -N_a k_i |g| n.
 
+    With ``friction`` mu > 0, Coulomb's force against the relative tangential velocity
+    u_t of the slave and its facet point, F_t = min(mu k_i |g|, |u_t| / (w dt)) (w as in
+    :func:`push_back`, from the nodal masses ``mass``), applied as the normal force: over
+    a kick no longer than dt it stops the sliding at most, never reverses it.
+
     Returns:
-        (number of penetrated slaves, elastic energy sum k g^2 / 2).
+        (number of penetrated slaves, elastic energy sum k g^2 / 2, sum of F_t).
     """
     dim = x.shape[1]
     nsv = simplices.shape[1]
     weights = np.empty(nsv)
     best_w = np.empty(nsv)
     normal = np.empty(dim)
+    rel = np.empty(dim)
     count = 0
     energy = 0.0
+    total_t = 0.0
     lo, hi = _grown_boxes(x, simplices, simplex_facet, depth)
     for m in range(slaves.shape[0]):
         i = slaves[m]
@@ -546,17 +570,23 @@ def penalty_forces(x, slaves, k, simplices, simplex_facet, outward, depth, f):
         _facet_normal(x, nodes, outward[simplex_facet[best]], normal)
         push = -k[m] * best_gap
         energy += 0.5 * k[m] * best_gap * best_gap
+        rel[:] = 0.0
+        if friction > 0.0:
+            inv_mass, _, slide = _relative_motion(v[i], mass[i], v, mass, nodes, best_w,
+                                                  normal, rel)
+            total_t += _coulomb(rel, slide, friction * push, slide / (inv_mass * dt))
         for d in range(dim):
-            f[i, d] += push * normal[d]
+            force = push * normal[d] + rel[d]
+            f[i, d] += force
             for q in range(nsv):
-                f[nodes[q], d] -= best_w[q] * push * normal[d]
-    return count, energy
+                f[nodes[q], d] -= best_w[q] * force
+    return count, energy, total_t
 
 
 class PenaltyFacetContact:
-    """Elastic, frictionless node-to-facet contact between two tagged surfaces of one
-    mesh: a penetrated slave node and the master facet are pushed apart by a linear spring
-    on the gap, with no damping (the slip line of an elastic contact).
+    """Elastic node-to-facet contact between two tagged surfaces of one mesh, frictionless
+    by default: a penetrated slave node and the master facet are pushed apart by a linear
+    spring on the gap, with no damping (the slip line of an elastic contact).
 
     The forces go into the solid's external force before the kick
     (``Simulation`` calls :meth:`add_forces`), so the spring's energy is accounted as
@@ -569,22 +599,29 @@ class PenaltyFacetContact:
         slave_tags: Tag or tags of the facets whose nodes are the slaves.
         master_tags: Tag or tags of the exterior facets they must not cross.
         scale: Penalty scale: k = scale m / dt^2 per slave node (:data:`DEFAULT_PENALTY`).
+        friction: Coulomb coefficient mu >= 0 (:func:`penalty_forces`; 0: frictionless).
+            Its force is external work in the energy account, as the spring's.
 
     Raises:
-        ValueError: a tag marks no facet, tagged master facets are interior ones, or
-            scale is not in (0, 1].
+        ValueError: a tag marks no facet, tagged master facets are interior ones, scale
+            is not in (0, 1], or friction is negative or not finite.
     """
 
-    def __init__(self, solid, facet_tags, slave_tags, master_tags, *, scale=DEFAULT_PENALTY):
+    def __init__(self, solid, facet_tags, slave_tags, master_tags, *, scale=DEFAULT_PENALTY,
+                 friction=0.0):
         if not 0.0 < scale <= 1.0:
             raise ValueError(f"scale = {scale}: the penalty scale must be in (0, 1] "
                              f"(default {DEFAULT_PENALTY})")
-        self._geometry = FacetContact(solid, facet_tags, slave_tags, master_tags)
+        self._geometry = FacetContact(solid, facet_tags, slave_tags, master_tags,
+                                      friction=friction)
+        self.friction = self._geometry.friction
         self.solid = solid
         self.surface = self._geometry.surface
-        dt = solid.stable_time_step()
+        # the solid's stable step: the spring's stiffness, and the friction's time scale
+        # (a kick of the CFL-scaled step never reverses a sliding)
+        self._dt = solid.stable_time_step()
         g = self._geometry
-        self.stiffness = scale * g._mass[g._slave_index] / dt ** 2
+        self.stiffness = scale * g._mass[g._slave_index] / self._dt ** 2
         self.diagnostics = {}
 
     def add_forces(self):
@@ -593,13 +630,16 @@ class PenaltyFacetContact:
         solid = self.solid
         _, size, _, normal = self.surface.geometry(solid.x)
         x = g.nodes.gather(solid.x)
+        v = g.nodes.gather(solid.v) if self.friction > 0.0 else x
         f = np.zeros_like(x)
-        count, energy = penalty_forces(x, g._slave_index, self.stiffness, g._simplices,
-                                       g._simplex_facet, normal, size, f)
+        count, energy, friction_force = penalty_forces(
+            x, v, g._mass, g._slave_index, self.stiffness, g._simplices, g._simplex_facet,
+            normal, size, self.friction, self._dt, f)
         # each node's force once, on its owner: the kick sums ghost entries into owners
         owned = g.nodes.owned
         solid.external_force()[g.nodes.local[owned]] += f[owned]
-        self.diagnostics = {"penetrations": count, "spring_energy": energy}
+        self.diagnostics = {"penetrations": count, "spring_energy": energy,
+                            "friction_force": friction_force}
 
     def penetrations(self):
         """Number of slave nodes behind a master facet (within one facet size)."""
