@@ -56,6 +56,9 @@ def _merge_sources(parts):
             cat[name] = np.concatenate([getattr(p, name) if p.face is not None
                                         else np.zeros_like(p.x) for p in parts])
         cat["reach"] = gated[0].reach
+        # (Simulation allows one friction for the contacts; tied parts, with zero
+        # normals, take no cap)
+        cat["friction"] = next((p.friction for p in gated if p.friction is not None), None)
     elif consistent:
         cat["normal"] = np.concatenate([p.normal for p in parts])
     return Sources(**cat, want_energy=any(p.energy is not None for p in parts),
@@ -123,6 +126,13 @@ class Simulation:
             # the coupled account pairs the FE's t_n with the particles' force-pass instant
             getattr(particles, "solver", particles).account_at_force = True
         self._virtual = [c for c in self.couplings if hasattr(c, "make_sources")]
+        # one force pass serves every coupling's virtual particles: one friction law for
+        # the contacts (a tied coupling's virtual particles take no cap)
+        frictions = {c.friction for c in self._virtual if getattr(c, "mode", None) == "contact"}
+        if len(frictions) > 1:
+            raise ValueError(f"contact couplings with friction {sorted(frictions, key=str)}: "
+                             "the contacts of one scene share one friction law; give them "
+                             "the same friction")
         self._corrections = [c for c in self.couplings if hasattr(c, "correct")]
         self._forcing = [c for c in self.couplings if hasattr(c, "add_forces")]
         self.cfl = float(cfl)

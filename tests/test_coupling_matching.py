@@ -320,6 +320,26 @@ def test_contact_friction_caps_the_shear_at_mu_times_the_normal_force():
     assert ratios[None] < -0.15
 
 
+def test_contacts_of_one_scene_share_one_friction():
+    """Every coupling's virtual particles go through one force pass: contact couplings
+    with different friction are refused before any step, and the merged sources of two
+    with the same friction keep it (a tied part, with zero normals, takes no cap)."""
+    from dolfinx_sph.simulation import _merge_sources
+    from dolfinx_sph.sph import Sources
+    solid, sph, coupling, tags = scene(mode="contact", friction=0.1)
+    other = MatchingDegreeCoupling(solid, sph, tags, 1, mode="contact")
+    with pytest.raises(ValueError, match=r"share one friction law"):
+        Simulation(solid=solid, particles=sph, couplings=[coupling, other])
+    x, one = np.zeros((2, 2)), np.ones(2)
+    normal = np.array([[1.0, 0.0], [1.0, 0.0]])
+    parts = [Sources(x, x, one, one, one, one, one, face=x, normal=normal, friction=0.1),
+             Sources(x, x, one, one, one, one, one, face=x, normal=normal, friction=0.1),
+             Sources(x, x, one, one, one, one, one)]
+    merged = _merge_sources(parts)
+    assert merged.friction == 0.1 and len(merged) == 6
+    assert np.all(merged.normal[4:] == 0.0)
+
+
 def test_separation_and_recompaction_between_two_walls():
     """A particle block between two FE blocks fixed at their outer faces, contact mode on
     both inner faces: it hits the right block, bounces off, crosses the gap and hits the
