@@ -158,6 +158,24 @@ def test_contact_sources_act_only_once_the_particle_volume_reaches_the_face():
         Sources(*args, face=face)
     with pytest.raises(ValueError, match="pass normal too"):
         Sources(*args, consistent=True)
+    # Coulomb's cap: block 0 slides along the face at 3 m/s, so its approaching pairs'
+    # viscosity pulls it along y; with friction each particle's y force is at most mu
+    # times its push along the normal (-x), and the reactions still balance
+    solver.ps.v[:, 1] = 3.0
+    solver.compute_forces(sources=Sources(*args, face=face, normal=normal))
+    shear = np.abs(solver.ps.m * solver.acc[:, 1]).max()
+    for mu in (0.0, 0.05):
+        react = solver.compute_forces(sources=Sources(*args, face=face, normal=normal,
+                                                      friction=mu))
+        f = solver.ps.m[:, None] * solver.acc
+        push = np.maximum(-f[:, 0], 0.0)
+        assert np.all(np.abs(f[:, 1]) <= mu * push + 1e-12 * np.abs(f).max())
+        assert np.abs(f.sum(axis=0) + react.sum(axis=0)).max() <= 1e-12 * np.abs(react).sum()
+        if mu > 0.0:  # some particles slide on the cone
+            assert np.any((push > 0.0) & np.isclose(np.abs(f[:, 1]), mu * push, rtol=1e-12))
+    assert shear > 0.05 * push.max()  # the cap acted
+    with pytest.raises(ValueError, match="friction = -0.1 must be a finite Coulomb"):
+        Sources(*args, face=face, normal=normal, friction=-0.1)
 
 
 def _half_plane_with_fine_sources(consistent):

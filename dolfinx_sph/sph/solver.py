@@ -179,6 +179,10 @@ class Sources:
         self.reach = float(reach)
         self.consistent = bool(consistent)
         self.friction = None if friction is None else float(friction)
+        if self.friction is not None and not (math.isfinite(self.friction)
+                                              and self.friction >= 0.0):
+            raise ValueError(f"Sources: friction = {friction!r} must be a finite Coulomb "
+                             "coefficient >= 0, or None (the pairs' shear passes whole)")
         if n and ((self.m <= 0).any() or (self.rho <= 0).any() or (self.h <= 0).any()):
             raise ValueError("Sources: every source needs m > 0, rho > 0 and h > 0")
 
