@@ -10,6 +10,8 @@ time. The sweeps are:
 - ratio: FE cell size / particle spacing L/dx from 1/8 to 8 (elastic, 10 m/s);
 - speed: 1 m/s to 6 km/s (Al 6061-T6 on Al 6061-T6; 4340 steel with failure at 6 km/s);
 - cfl: 0.1 to 0.9, then 1.2, which must be refused before the first step;
+- friction: an oblique impact (Al 6061-T6, 1 km/s onto the face and 1 km/s along it) with
+  the contact's Coulomb coefficient from 0 (frictionless) to 1;
 - special: a mesh with folded cells (interior nodes moved by up to 1.2 cells; expected:
   refused before the first step with a one-line message), a one-element-thick plate, strongly distorted cells (interior nodes moved by up
   to 0.3 cells), particles overhanging the free edge of the face, a hot gas on the face
@@ -68,6 +70,7 @@ SWEEPS = {
     "ratio": [0.125, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0],
     "speed": [1.0, 10.0, 100.0, 1000.0, 3000.0, 6000.0],
     "cfl": [0.1, 0.3, 0.6, 0.9, 1.2],
+    "friction": [0.0, 0.1, 0.3, 1.0],
     "special": ["plate", "distorted", "free_edge", "near_vacuum", "fragmenting", "inverted"],
 }
 QUICK = {
@@ -75,6 +78,7 @@ QUICK = {
     "ratio": [0.25, 1.0, 4.0],
     "speed": [10.0, 1000.0],
     "cfl": [0.5, 1.2],
+    "friction": [0.3],
     "special": ["plate", "distorted", "free_edge", "inverted"],
 }
 
@@ -96,9 +100,11 @@ def wave_speed(material):
                                          state.c[0]))
 
 
-def build(*, ratio=2.0, speed=10.0, stiffness=1.0, cfl=0.9, special=None, plastic=False):
+def build(*, ratio=2.0, speed=10.0, stiffness=1.0, cfl=0.9, special=None, plastic=False,
+          slide=0.0, friction=None):
     """The coupled scene of one matrix cell (elastic unless ``plastic`` or a special case
-    that needs plasticity, failure or a gas).
+    that needs plasticity, failure or a gas); the particles move at ``slide`` along the
+    face, and the contact has Coulomb's ``friction`` (None: the pairs' shear whole).
 
     Returns:
         (Simulation, coupling, reference energy J/m, end time s, energy bound).
@@ -143,14 +149,15 @@ def build(*, ratio=2.0, speed=10.0, stiffness=1.0, cfl=0.9, special=None, plasti
         ps = box([SIZE, y0], [SIZE + width, y1], dx, rho0, e0=GAS_ENERGY)
         speed = 0.0
     else:
-        ps = box([SIZE, y0], [SIZE + width, y1], dx, rho0, velocity=[-speed, 0.0])
+        ps = box([SIZE, y0], [SIZE + width, y1], dx, rho0, velocity=[-speed, slide])
     # one CFL factor for both parts: the particles' Courant number scales with it
     sph = SPHSolver(ps, MaterialTable([particle_material]),
                     cfl=SPH_CFL * min(cfl, 0.99) / DEFAULT_CFL)
     # a gas 270 times lighter than the block: virtual particles at the gas's density
     coupling = MatchingDegreeCoupling(
         solid, sph, tags, FACE, mode="contact",
-        virtual_density="particles" if special == "near_vacuum" else "cell")
+        virtual_density="particles" if special == "near_vacuum" else "cell",
+        friction=friction)
     sim = Simulation(solid=solid, particles=sph, couplings=[coupling], cfl=cfl,
                      dt_collapse=DT_COLLAPSE)
     energy = sim.energy()
@@ -168,6 +175,8 @@ def run_cell(sweep, value, *, quick):
     options = {sweep: value}
     if sweep == "speed":
         options["plastic"] = True
+    if sweep == "friction":
+        options.update(plastic=True, speed=1000.0, slide=1000.0)
     row = {"sweep": sweep, "value": value, "completed": False, "nan": False,
            "energy_error": None, "penetrations": 0, "min_dt_ratio": None, "steps": 0,
            "wall_time": 0.0, "stopped": None,
