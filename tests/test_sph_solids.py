@@ -174,7 +174,7 @@ def test_contact_sources_act_only_once_the_particle_volume_reaches_the_face():
         if mu > 0.0:  # some particles slide on the cone
             assert np.any((push > 0.0) & np.isclose(np.abs(f[:, 1]), mu * push, rtol=1e-12))
     assert shear > 0.05 * push.max()  # the cap acted
-    with pytest.raises(ValueError, match="friction = -0.1 must be a finite Coulomb"):
+    with pytest.raises(ValueError, match="friction = -0.1: the Coulomb coefficient must be a finite number"):
         Sources(*args, face=face, normal=normal, friction=-0.1)
 
 

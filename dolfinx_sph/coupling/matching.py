@@ -23,6 +23,7 @@ from dolfinx_sph.coupling.surface import CouplingSurface, reach_pairs
 from dolfinx_sph.parallel.exchange import forward, return_to_owner, route_from_csr
 from dolfinx_sph.parallel.ghosts import send_to_boxes
 from dolfinx_sph.sph import SUPPORT, Sources, cross_pairs
+from dolfinx_sph.sph.solver import coulomb_coefficient
 
 logger = logging.getLogger(__name__)
 
@@ -73,13 +74,7 @@ def _check_options(k, beta, mode, friction):
     if mode not in MODES:
         raise ValueError(f"mode = {mode!r} is not one of {MODES}: pass mode='tied' or "
                          "mode='contact'")
-    if friction is None:
-        return
-    if not (np.isfinite(float(friction)) and friction >= 0.0):
-        raise ValueError(f"friction = {friction!r}: the Coulomb coefficient must be a "
-                         "finite number >= 0 (0: frictionless; None: the pairs' shear "
-                         "passes whole)")
-    if mode != "contact":
+    if coulomb_coefficient(friction, allow_none=True) is not None and mode != "contact":
         raise ValueError(f"friction = {friction!r} with mode = {mode!r}: a tied interface "
                          "does not slide; pass mode='contact' or leave friction=None")
 

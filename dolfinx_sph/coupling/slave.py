@@ -20,6 +20,7 @@ from numba import njit
 
 from dolfinx_sph.coupling.kernels import projection_coordinates
 from dolfinx_sph.coupling.surface import CouplingSurface, reach_pairs
+from dolfinx_sph.sph.solver import coulomb_coefficient
 
 logger = logging.getLogger(__name__)
 
@@ -340,11 +341,7 @@ class _SlaveContact:
     envelope = False
 
     def __init__(self, solid, facet_tags, master_tags, slave_nodes=(), *, friction=0.0):
-        friction = float(friction)
-        if not (math.isfinite(friction) and friction >= 0.0):
-            raise ValueError(f"friction = {friction!r}: the Coulomb coefficient must be a "
-                             "finite number >= 0 (0: frictionless)")
-        self.friction = friction
+        self.friction = coulomb_coefficient(friction)
         self.solid = solid
         self.surface = CouplingSurface(solid, facet_tags, master_tags)
         slave_nodes = np.asarray(slave_nodes, dtype=np.int64)

@@ -110,6 +110,32 @@ class ArtificialStress:
         self.n = int(n)
 
 
+def coulomb_coefficient(friction, *, allow_none=False):
+    """``friction`` as a float (None kept where ``allow_none``: the pairs' shear passes
+    whole).
+
+    Raises:
+        ValueError: it is negative or not finite.
+    """
+    if friction is None and allow_none:
+        return None
+    value = float(friction)
+    if not (math.isfinite(value) and value >= 0.0):
+        raise ValueError(f"friction = {friction!r}: the Coulomb coefficient must be a "
+                         "finite number >= 0 (0: frictionless"
+                         + ("; None: the pairs' shear passes whole)" if allow_none else ")"))
+    return value
+
+
+def _row_sums(off, ind, values):
+    """(rows, dim) the sum of values[ind] over each row of the CSR pairs (off, ind)."""
+    rows = np.repeat(np.arange(len(off) - 1), np.diff(off))
+    out = np.zeros((len(off) - 1, values.shape[1]))  # (a bincount of nothing is integer)
+    for d in range(values.shape[1]):
+        out[:, d] = np.bincount(rows, weights=values[ind, d], minlength=len(off) - 1)
+    return out
+
+
 class Sources:
     """Extra source particles (e.g. FE virtual particles) for one rate evaluation.
 
@@ -178,11 +204,7 @@ class Sources:
                        else np.ascontiguousarray(normal, dtype=np.float64))
         self.reach = float(reach)
         self.consistent = bool(consistent)
-        self.friction = None if friction is None else float(friction)
-        if self.friction is not None and not (math.isfinite(self.friction)
-                                              and self.friction >= 0.0):
-            raise ValueError(f"Sources: friction = {friction!r} must be a finite Coulomb "
-                             "coefficient >= 0, or None (the pairs' shear passes whole)")
+        self.friction = coulomb_coefficient(friction, allow_none=True)
         if n and ((self.m <= 0).any() or (self.rho <= 0).any() or (self.h <= 0).any()):
             raise ValueError("Sources: every source needs m > 0, rho > 0 and h > 0")
 
@@ -609,7 +631,7 @@ class SPHSolver:
                        part.alpha, part.beta, part.use_R, nexp, inv_wdp, 0.0, 0.0,
                        force, np.zeros(1), np.zeros((1, dim)), True, True)
         if acc_before is not None:
-            shares = self._friction_shares(off, ind)
+            _, shares = self._friction_shares(off, ind)
             for d in range(dim):
                 force[:, d] += np.bincount(ind, weights=shares[:, d], minlength=len(s))
         return force
@@ -628,10 +650,7 @@ class SPHSolver:
         dim = ps.dim
         no = ps.n_owned
         counts = np.diff(off)
-        pair_rows = np.repeat(np.arange(no), counts)
-        normal = np.zeros((no, dim))  # (bincount of nothing is integer)
-        for d in range(dim):
-            normal[:, d] = np.bincount(pair_rows, weights=s.normal[ind, d], minlength=no)
+        normal = _row_sums(off, ind, s.normal)
         size = np.linalg.norm(normal, axis=1)
         # a particle whose sources' normals cancel (a sharp corner) has no plane to slide on
         ok = size > 1e-6 * np.maximum(counts, 1)
@@ -651,11 +670,12 @@ class SPHSolver:
                                 float(np.linalg.norm(cut, axis=1).sum()))
 
     def _friction_shares(self, off, ind):
-        """(len(ind), dim) the share of its particle's :attr:`friction_cut` on each source
-        pair (off, ind): equal shares, the pair's source taking the opposite."""
+        """The particle of each source pair (off, ind) and (len(ind), dim) its share of
+        that particle's :attr:`friction_cut`: equal shares, the pair's source taking the
+        opposite."""
         counts = np.diff(off)
         pair_rows = np.repeat(np.arange(len(counts)), counts)
-        return self.friction_cut[pair_rows] / counts[pair_rows, None]
+        return pair_rows, self.friction_cut[pair_rows] / counts[pair_rows, None]
 
     def _source_parts(self, scale, use_R, Ps, Rs):
         """The pair terms of the source passes: all in one part, or with the consistency
@@ -700,10 +720,7 @@ class SPHSolver:
         # the mean normal of each particle's sources: along it the sources stand in for the
         # body (across it, e.g. at a free lateral face, the particles' own sums are short
         # of neighbours as any free surface is, which is not the sources' to mend)
-        pair_rows = np.repeat(np.arange(len(counts)), counts)
-        normal = np.stack([np.bincount(pair_rows, weights=s.normal[ind, d],
-                                       minlength=len(counts))[rows] for d in range(dim)],
-                          axis=1)
+        normal = _row_sums(off, ind, s.normal)[rows]
         real_n = np.einsum("rd,rd->r", g_real, normal)
         src_n = np.einsum("rd,rd->r", g_src, normal)
         scale = np.ones(ps.n_owned)
@@ -888,11 +905,10 @@ class SPHSolver:
                 self._work += out[0]
         friction_work = None
         if self.friction_cut is not None:
-            friction = self._friction_shares(off, ind)
+            pair_rows, friction = self._friction_shares(off, ind)
             # the friction cuts (-f on the particle, +f on the source) take the power
             # -f . (v_i - v_s) over the kick (mid-step velocities, as the pair work): it
             # goes back to the two sides' e, half each
-            pair_rows = np.repeat(np.arange(no), np.diff(off))
             relative = (0.5 * (self._v_old[pair_rows] + ps.v[pair_rows])
                         - 0.5 * (vs_old[ind] + s.v[ind]))
             friction_work = np.einsum("kd,kd->k", friction, relative)
