@@ -72,17 +72,19 @@ def shape(kind, dim, q):
 
 
 @njit(cache=True)
-def dshape_over_q(kind, dim, q):
+def dshape_over_q(kind, dim, q, inv_q):
     """(1/q) dw/dq, finite at q = 0; zero for q >= 2.
 
     The gradient is ``grad_i W_ij = sigma_d / h**(d+2) * dshape_over_q(q) * (x_i - x_j)``.
+    ``inv_q`` is 1/q where q >= 1 (any value below): the caller forms it off the square
+    root's path (:func:`.equations._pair_kernel`).
     """
     if kind == CUBIC_SPLINE:
         # dw/dq = -3/4 (2-q)_+^2 + 3 (1-q)_+^2, which is q (-3 + 9/4 q) for q < 1. Both
         # branches are evaluated and one selected: no mispredicted jump in the pair loops.
         a = max(2.0 - q, 0.0)
         inner = -3.0 + 2.25 * q
-        outer = -0.75 * a * a / max(q, 1.0)
+        outer = -0.75 * a * a * inv_q
         return inner if q < 1.0 else outer
     a = max(1.0 - 0.5 * q, 0.0)
     if dim == 1:
@@ -99,4 +101,6 @@ def kernel_value(kind, dim, r, h):
 @njit(cache=True)
 def kernel_gradient_factor(kind, dim, r, h):
     """F with grad_i W_ij = F (x_i - x_j) for |x_i - x_j| = r."""
-    return kernel_norm(kind, dim) / h ** (dim + 2) * dshape_over_q(kind, dim, r / h)
+    q = r / h
+    return kernel_norm(kind, dim) / h ** (dim + 2) * dshape_over_q(kind, dim, q,
+                                                                   1.0 / max(q, 1.0))
