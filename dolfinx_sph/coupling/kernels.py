@@ -239,6 +239,20 @@ def spread_forces(cells, selected, N, force, start, f_nodes):
 
 
 @njit(cache=True)
+def spread_weighted(node, weight, force, f_nodes):
+    """f_nodes[node[i, a]] += weight[i, a] force[i]: each row's force to its transfer
+    point's nodes (serial: rows share nodes; numpy's ``add.at`` took 0.4 ms a step for
+    the 1 500 virtual particles of the Hertz contact at 12 across)."""
+    dim = f_nodes.shape[1]
+    for i in range(node.shape[0]):
+        for a in range(node.shape[1]):
+            w = weight[i, a]
+            n = node[i, a]
+            for d in range(dim):
+                f_nodes[n, d] += w * force[i, d]
+
+
+@njit(cache=True)
 def _inside_simplex(p, x, nodes, tol):
     """Barycentric test: p strictly inside the simplex with the given nodes (Cramer's rule
     on the edge vectors: no allocation, no LAPACK call per test)."""

@@ -596,8 +596,7 @@ class MatchingDegreeCoupling:
                 power_transfer = self._facet_transfer_parallel(force, f_nodes)
             elif self.transfer == "surface":
                 weight, node = self._transfer_points()
-                np.add.at(f_nodes, node.ravel(),
-                          (weight[:, :, None] * force[:, None, :]).reshape(-1, self.dim))
+                kernels.spread_weighted(node, weight, np.ascontiguousarray(force), f_nodes)
                 v_transfer = np.einsum("ia,iad->id", weight, solid.v[node])
                 power_transfer = np.einsum("id,id->i", force, v_transfer)
                 self._moved_force = (force, weight, node, self._vp_v - v_transfer)
@@ -668,7 +667,8 @@ class MatchingDegreeCoupling:
         got = forward(route, {"row": row, "w": weight, "f": force}, ["row", "w", "f"])
         node = surface.facet_nodes[got["row"]]
         w, f = got["w"], got["f"]
-        np.add.at(f_nodes, node.ravel(), (w[:, :, None] * f[:, None, :]).reshape(-1, dim))
+        kernels.spread_weighted(node, np.ascontiguousarray(w), np.ascontiguousarray(f),
+                                f_nodes)
         v_transfer = np.einsum("ia,iad->id", w, self.solid.v[node])
         return np.einsum("id,id->i", f, v_transfer)
 
