@@ -7,6 +7,7 @@ from dolfinx_sph.sph import (CUBIC_SPLINE, SUPPORT, WENDLAND_C2, VerletList, box
                              cross_pairs, kernel_gradient_factor, kernel_value,
                              neighbour_pairs)
 from dolfinx_sph.sph.equations import moment_matrix, summation_density
+from dolfinx_sph.sph import neighbours
 from dolfinx_sph.sph.kernels import kernel_code
 
 KERNELS = [CUBIC_SPLINE, WENDLAND_C2]
@@ -97,6 +98,51 @@ def test_pairs_match_brute_force(dim, variable_h):
         hq = np.full(50, h0)
         off, ind = cross_pairs(xq, hq, x, h)
         assert _pairs(off, ind) == _brute(xq, hq, x, h, False), name
+
+
+@pytest.mark.parametrize("dim", [1, 2, 3])
+@pytest.mark.parametrize("n_query", [60, 900])
+def test_cross_pairs_of_distant_sets_match_brute_force(dim, n_query):
+    # queries mostly far from the sources (the box filters drop them), a few with a large
+    # h that reach in from afar, and sources beyond every query's reach; below and above
+    # the one-thread size
+    rng = np.random.default_rng(dim + n_query)
+    xs = rng.random((400, dim))
+    hs = 0.05 * (0.5 + rng.random(400))
+    xs[:100, 0] += 3.0  # out of every query's reach
+    xq = rng.random((n_query, dim))
+    xq[:, 0] -= 1.2 * rng.random(n_query)
+    hq = np.full(n_query, 0.04)
+    hq[:5] = 1.0
+    xq[1:5, 0] = -0.9
+    # query 0 reaches the first source only through that source's own h
+    j = 100 + int(np.argmin(xs[100:, 0]))
+    xq[0] = xs[j]
+    xq[0, 0] -= 0.5 * SUPPORT * (1.0 + hs[j]) - 1e-4
+    off, ind = cross_pairs(xq, hq, xs, hs)
+    expected = _brute(xq, hq, xs, hs, False)
+    assert _pairs(off, ind) == expected
+    assert (0, j) in expected and not any(j < 100 for _, j in expected)
+    # no source within reach, the queries outside the sources' box or in an empty middle
+    # of it (two clusters): every row empty
+    ends = xs.copy()
+    ends[:, 0] = 0.1 * rng.random(400) + 0.9 * (rng.random(400) < 0.5)
+    for shift, sources in ((-10.0, xs), (0.0, ends)):
+        far = xq.copy()
+        far[:, 0] = 0.5 + shift
+        off, ind = cross_pairs(far, np.full(n_query, 0.04), sources, hs)
+        assert off.shape == (n_query + 1,) and not off.any() and ind.shape == (0,)
+
+
+@pytest.mark.parametrize("one_pass_slots", [0, 2**25])
+def test_both_list_builds_match_brute_force(monkeypatch, one_pass_slots):
+    # the list over more candidates than the one-pass slots is built in two distance passes
+    monkeypatch.setattr(neighbours, "_ONE_PASS_SLOTS", one_pass_slots)
+    rng = np.random.default_rng(7)
+    x = rng.random((700, 3))
+    h = 0.08 * (0.5 + rng.random(700))
+    off, ind = neighbour_pairs(x, h)
+    assert _pairs(off, ind) == _brute(x, h, x, h, True)
 
 
 def test_verlet_list_rebuilds_only_past_half_skin():

@@ -18,9 +18,9 @@ def _tag_list(tags):
 def reach_pairs(centre, reach, x):
     """The pairs (facet, point) of each point of x within a facet's reach of its centre.
 
-    Only the facets whose reach meets the points' box take part, and only the points in
-    the box of those facets' reaches: the search grid's cells follow the largest reach,
-    which the far-field facets of a graded mesh would set.
+    The search (:func:`~dolfinx_sph.sph.cross_pairs`) takes only the facets whose reach
+    meets the points' box and the points in the box of those facets' reaches, so the
+    far-field facets of a graded mesh set neither the work nor the cell size.
 
     Args:
         centre: (F, dim) facet centres.
@@ -30,19 +30,10 @@ def reach_pairs(centre, reach, x):
     Returns:
         (facet, point): per pair, the indices into centre and into x.
     """
-    empty = np.zeros(0, dtype=np.int64)
-    if len(centre) == 0 or len(x) == 0:
-        return empty, empty
-    lo, hi = x.min(axis=0), x.max(axis=0)
-    facets = np.flatnonzero(np.all((centre + reach[:, None] > lo)
-                                   & (centre - reach[:, None] < hi), axis=1))
-    lo = (centre[facets] - reach[facets, None]).min(axis=0, initial=np.inf)
-    hi = (centre[facets] + reach[facets, None]).max(axis=0, initial=-np.inf)
-    points = np.flatnonzero(np.all((x > lo) & (x < hi), axis=1))
     # cross_pairs' criterion r < SUPPORT (h_q + h_s) / 2 with h_s = 0 is r < reach
-    offsets, indices = cross_pairs(centre[facets], 2.0 * reach[facets] / SUPPORT, x[points],
-                                   np.zeros(len(points)))
-    return facets[np.repeat(np.arange(len(facets)), np.diff(offsets))], points[indices]
+    offsets, points = cross_pairs(centre, 2.0 * np.asarray(reach) / SUPPORT, x,
+                                  np.zeros(len(x)))
+    return np.repeat(np.arange(len(centre)), np.diff(offsets)), points
 
 
 class CouplingSurface:

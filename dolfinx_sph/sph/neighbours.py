@@ -17,8 +17,11 @@ sorted by their linear cell key and a row of consecutive cells (consecutive keys
 with one binary search, or from a dense array of cell starts when the grid is not much
 larger than the cloud: memory is O(N) whatever the extent of the cloud (fragments flying
 apart do not blow up a grid). The lists are in gather form (CSR, every particle holds all
-its neighbours, itself excluded), built in two parallel passes (count, fill) so that
-threads never write to the same memory; the distance test has no jump.
+its neighbours, itself excluded), built in parallel passes so that threads never write to
+the same memory; the distance test has no jump. A first pass counts each query's
+candidates (the points of the cells it scans, no distance test); when they fit in
+``_ONE_PASS_SLOTS``, one distance pass writes each query's neighbours into its candidate
+slots and a last pass packs them, else the distances are computed twice (count, fill).
 """
 
 import math
@@ -27,6 +30,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
+from .._threads import parallel_and_serial
 from .half_pairs import upper_pairs
 from .kernels import SUPPORT
 
@@ -40,11 +44,32 @@ _DENSE_CELLS_PER_POINT = 8
 _SUBCELLS = 2
 
 
-def _grid(x, n, cell_size):
-    """Origin and padded cell counts of a grid of cells covering x[:n]."""
+@njit(cache=True)
+def _extend_bounds(x, n, lo, hi):
+    """Widen the box [lo, hi] to hold x[:n] (in place; one pass: numpy's min and max over
+    an axis cost tens of microseconds each on the small sets of a coupling surface)."""
+    for i in range(n):
+        for a in range(x.shape[1]):
+            lo[a] = min(lo[a], x[i, a])
+            hi[a] = max(hi[a], x[i, a])
+
+
+def _bounds(x, n, extra=None):
+    """(lo, hi) of the box of x[:n] and of the points of extra; zeros when both are empty."""
     dim = x.shape[1]
-    lo = x[:n].min(axis=0) if n > 0 else np.zeros(dim)
-    hi = x[:n].max(axis=0) if n > 0 else np.zeros(dim)
+    lo, hi = np.full(dim, np.inf), np.full(dim, -np.inf)
+    _extend_bounds(x, n, lo, hi)
+    if extra is not None:
+        _extend_bounds(extra, extra.shape[0], lo, hi)
+    if lo[0] > hi[0]:
+        return np.zeros(dim), np.zeros(dim)
+    return lo, hi
+
+
+def _grid(x, n, cell_size, extra=None):
+    """Origin and padded cell counts of a grid of cells covering x[:n] (and extra)."""
+    dim = x.shape[1]
+    lo, hi = _bounds(x, n, extra)
     ncell = np.ones(3, dtype=np.int64)
     ncell[:dim] = np.floor((hi - lo) / cell_size).astype(np.int64) + 1 + 2 * _SUBCELLS
     if float(np.prod(ncell.astype(np.float64))) > _MAX_KEY:
@@ -95,32 +120,58 @@ def _cell_coord(xa, lo, inv_cell, n):
 
 
 @njit(cache=True)
-def _search_one(i, xq, hq, x, h, sorted_keys, cell_start, order, lo, inv_cell, ncell, skin,
-                exclude, out):
-    """Neighbours of query point i: their number, and if out is not empty they are stored
-    in out[:count]. Branch-free on the distance test (a third of the candidates are
-    neighbours, in no order: a jump per candidate would be mispredicted often), so out
-    needs one slot per candidate. Returns (neighbours, candidates)."""
-    dim = x.shape[1]
+def _query_cells(i, xq, lo, inv_cell, ncell):
+    """Cell coordinates (cx, cy, cz) of query point i, kept inside the padded grid."""
+    dim = xq.shape[1]
     cx = _cell_coord(xq[i, 0], lo[0], inv_cell, ncell[0])
     cy = _cell_coord(xq[i, 1], lo[1], inv_cell, ncell[1]) if dim >= 2 else 0
     cz = _cell_coord(xq[i, 2], lo[2], inv_cell, ncell[2]) if dim == 3 else 0
+    return cx, cy, cz
+
+
+@njit(cache=True)
+def _row(dz, dy, cx, cy, cz, sorted_keys, cell_start, ncell):
+    """(start, stop) in the sorted points of the row of 2 _SUBCELLS + 1 cells centred on
+    cell (cx, cy + dy, cz + dz)."""
+    base = (cz + dz) * ncell[0] * ncell[1] + (cy + dy) * ncell[0] + cx
+    if cell_start.shape[0] > 0:
+        return cell_start[base - _SUBCELLS], cell_start[base + _SUBCELLS + 1]
+    return (_lower_bound(sorted_keys, base - _SUBCELLS),
+            _lower_bound(sorted_keys, base + _SUBCELLS + 1))
+
+
+@njit(cache=True)
+def _candidates(i, xq, sorted_keys, cell_start, lo, inv_cell, ncell):
+    """Number of points in the cells that query point i scans (no distance test)."""
+    dim = xq.shape[1]
+    cx, cy, cz = _query_cells(i, xq, lo, inv_cell, ncell)
+    zr = _SUBCELLS if dim == 3 else 0
+    yr = _SUBCELLS if dim >= 2 else 0
+    count = 0
+    for dz in range(-zr, zr + 1):
+        for dy in range(-yr, yr + 1):
+            s, e = _row(dz, dy, cx, cy, cz, sorted_keys, cell_start, ncell)
+            count += e - s
+    return count
+
+
+@njit(cache=True)
+def _search_one(i, xq, hq, x, h, sorted_keys, cell_start, order, lo, inv_cell, ncell, skin,
+                exclude, out, base):
+    """Neighbours of query point i: their number, stored in out[base:base + count] if out
+    is not empty. Branch-free on the distance test (a third of the candidates are
+    neighbours, in no order: a jump per candidate would be mispredicted often), so out
+    needs one slot per candidate from base on."""
+    dim = x.shape[1]
+    cx, cy, cz = _query_cells(i, xq, lo, inv_cell, ncell)
     hi = hq[i]
     write = out.shape[0] > 0
     count = 0
-    candidates = 0
     zr = _SUBCELLS if dim == 3 else 0
     yr = _SUBCELLS if dim >= 2 else 0
     for dz in range(-zr, zr + 1):
         for dy in range(-yr, yr + 1):
-            base = (cz + dz) * ncell[0] * ncell[1] + (cy + dy) * ncell[0] + cx
-            if cell_start.shape[0] > 0:
-                s = cell_start[base - _SUBCELLS]
-                e = cell_start[base + _SUBCELLS + 1]
-            else:
-                s = _lower_bound(sorted_keys, base - _SUBCELLS)
-                e = _lower_bound(sorted_keys, base + _SUBCELLS + 1)
-            candidates += e - s
+            s, e = _row(dz, dy, cx, cy, cz, sorted_keys, cell_start, ncell)
             for t in range(s, e):
                 j = order[t]
                 r2 = 0.0
@@ -130,37 +181,69 @@ def _search_one(i, xq, hq, x, h, sorted_keys, cell_start, order, lo, inv_cell, n
                 rc = 0.5 * SUPPORT * (hi + h[j]) + skin
                 inside = (r2 < rc * rc) & (j != exclude)
                 if write:
-                    out[count] = j
+                    out[base + count] = j
                 count += inside
-    return count, candidates
+    return count
 
 
-@njit(parallel=True, cache=True)
-def _build_csr(xq, hq, n_query, x, h, sorted_keys, cell_start, order, lo, inv_cell, ncell,
-               skin, self_exclude, n_chunks):
+#: Most candidate slots (int64: 256 MiB) of the one-pass build; above it the list is built
+#: in two distance passes (count, then fill) in the memory of the list itself.
+_ONE_PASS_SLOTS = 2**25
+
+
+def _build_csr_form(xq, hq, n_query, x, h, sorted_keys, cell_start, order, lo, inv_cell,
+                    ncell, skin, self_exclude, n_chunks, max_slots):
+    """The CSR list of the query points (see :func:`neighbour_pairs`), in parallel passes
+    (``_build_csr``) or on one thread (``_build_csr_serial``: a few hundred queries, as a
+    coupling surface's, take less time than waking the threads three times)."""
+    bound = np.zeros(n_query + 1, dtype=np.int64)
+    for i in prange(n_query):
+        bound[i + 1] = _candidates(i, xq, sorted_keys, cell_start, lo, inv_cell, ncell)
+    width = max(bound.max(), 1)
+    bound = np.cumsum(bound)
     counts = np.zeros(n_query + 1, dtype=np.int64)
-    candidates = np.zeros(n_query, dtype=np.int64)
     none = np.empty(0, dtype=np.int64)
+    if bound[n_query] <= max_slots:
+        # one distance pass into each query's candidate slots, then packed
+        slots = np.empty(max(bound[n_query], 1), dtype=np.int64)
+        for i in prange(n_query):
+            exclude = i if self_exclude else -1
+            counts[i + 1] = _search_one(i, xq, hq, x, h, sorted_keys, cell_start, order, lo,
+                                        inv_cell, ncell, skin, exclude, slots, bound[i])
+        offsets = np.cumsum(counts)
+        indices = np.empty(offsets[n_query], dtype=np.int64)
+        for i in prange(n_query):
+            for t in range(counts[i + 1]):
+                indices[offsets[i] + t] = slots[bound[i] + t]
+        return offsets, indices
     for i in prange(n_query):
         exclude = i if self_exclude else -1
-        counts[i + 1], candidates[i] = _search_one(i, xq, hq, x, h, sorted_keys, cell_start, order,
-                                                   lo, inv_cell, ncell, skin, exclude,
-                                                   none)
+        counts[i + 1] = _search_one(i, xq, hq, x, h, sorted_keys, cell_start, order, lo,
+                                    inv_cell, ncell, skin, exclude, none, 0)
     offsets = np.cumsum(counts)
     indices = np.empty(offsets[n_query], dtype=np.int64)
     # the fill pass in chunks, each with a scratch row of one slot per candidate
-    width = max(candidates.max(), 1) if n_query else 1
     n_chunks = min(n_chunks, n_query)
     for c in prange(n_chunks):
         scratch = np.empty(width, dtype=np.int64)
         for i in range(c * n_query // n_chunks, (c + 1) * n_query // n_chunks):
             exclude = i if self_exclude else -1
-            found, _ = _search_one(i, xq, hq, x, h, sorted_keys, cell_start, order, lo,
-                                   inv_cell, ncell, skin, exclude, scratch)
+            found = _search_one(i, xq, hq, x, h, sorted_keys, cell_start, order, lo,
+                                inv_cell, ncell, skin, exclude, scratch, 0)
             start = offsets[i]
             for t in range(found):  # no slice views: their reference counts are shared
                 indices[start + t] = scratch[t]
     return offsets, indices
+
+
+_build_csr, _build_csr_serial = parallel_and_serial(_build_csr_form)
+#: Below this many query points the list is built on one thread.
+_SERIAL_QUERIES = 512
+
+
+def _build(xq, hq, n_query, *grid_and_options):
+    build = _build_csr_serial if n_query < _SERIAL_QUERIES else _build_csr
+    return build(xq, hq, n_query, *grid_and_options, _ONE_PASS_SLOTS)
 
 
 def _fill_chunks():
@@ -171,15 +254,12 @@ def _fill_chunks():
 def _sorted_cells(x, n, cell_size, cover=None):
     """Cells of x[:n]: origin, 1/size, counts, sorted keys, start of each cell, order.
 
-    The grid covers x[:n], or all points of ``cover`` (queries that are not in x must lie
+    The grid covers x[:n] and the points of ``cover`` (queries that are not in x must lie
     inside it). A dense array of cell starts is made when the grid has at most
     ``_DENSE_CELLS_PER_POINT`` cells per point; otherwise rows are found by binary search
     in the sorted keys and the start array is empty.
     """
-    if cover is None:
-        lo, ncell = _grid(x, n, cell_size)
-    else:
-        lo, ncell = _grid(cover, cover.shape[0], cell_size)
+    lo, ncell = _grid(x, n, cell_size, cover)
     inv = 1.0 / cell_size
     keys = _keys(x, 0, n, lo, inv, ncell)
     order = np.argsort(keys, kind="stable").astype(np.int64)
@@ -215,29 +295,74 @@ def neighbour_pairs(x, h, *, n_query=None, skin=0.0, n_sources=None):
         return np.zeros(nq + 1, dtype=np.int64), np.zeros(0, dtype=np.int64)
     cell = (SUPPORT * float(h[:n].max()) + skin) / _SUBCELLS
     lo, inv, ncell, skeys, start, order = _sorted_cells(x, n, cell)
-    return _build_csr(x, h, nq, x, h, skeys, start, order, lo, inv, ncell, float(skin), True,
-                      _fill_chunks())
+    return _build(x, h, nq, x, h, skeys, start, order, lo, inv, ncell, float(skin), True,
+                  _fill_chunks())
+
+
+@njit(cache=True)
+def _near_box(x, h, h_other, lo, hi):
+    """Indices of the points of x whose support, with any point of smoothing length up to
+    h_other, can reach the box [lo, hi] (the box widened by SUPPORT (h_i + h_other) / 2)."""
+    keep = np.empty(x.shape[0], dtype=np.int64)
+    count = 0
+    for i in range(x.shape[0]):
+        r = 0.5 * SUPPORT * (h[i] + h_other)
+        inside = True
+        for a in range(x.shape[1]):
+            inside &= (x[i, a] >= lo[a] - r) & (x[i, a] <= hi[a] + r)
+        keep[count] = i
+        count += inside
+    return keep[:count]
 
 
 def cross_pairs(xq, hq, xs, hs):
     """Neighbours among sources (xs, hs) of each query point (xq, hq), skin 0.
+
+    Only the query points that can reach the box of the sources are searched, among the
+    sources that can reach the box of those: a coupling's virtual particles under one
+    side of a body would otherwise make every particle of the body scan 5^d empty cells,
+    and a far facet's reach would set the cell size.
 
     Returns:
         (offsets, indices) in gather form over the query points; indices refer to sources.
     """
     nq = xq.shape[0]
     ns = xs.shape[0]
+    none = np.zeros(nq + 1, dtype=np.int64), np.zeros(0, dtype=np.int64)
     if ns == 0 or nq == 0:
-        return np.zeros(nq + 1, dtype=np.int64), np.zeros(0, dtype=np.int64)
+        return none
+    xq = np.ascontiguousarray(xq, dtype=np.float64)
+    hq = np.ascontiguousarray(hq, dtype=np.float64)
     xs = np.ascontiguousarray(xs, dtype=np.float64)
     hs = np.ascontiguousarray(hs, dtype=np.float64)
-    cell = 0.5 * SUPPORT * (float(hs.max()) + float(hq.max())) / _SUBCELLS
-    xq = np.ascontiguousarray(xq, dtype=np.float64)
+    queries = _near_box(xq, hq, float(hs.max()), *_bounds(xs, ns))
+    if len(queries) == 0:
+        return none
+    xq_near, hq_near = _subset(xq, hq, queries, nq)
+    sources = _near_box(xs, hs, float(hq_near.max()), *_bounds(xq_near, len(queries)))
+    if len(sources) == 0:
+        return none
+    xs_near, hs_near = _subset(xs, hs, sources, ns)
+    cell = 0.5 * SUPPORT * (float(hs_near.max()) + float(hq_near.max())) / _SUBCELLS
     # the grid must cover the query points too, so that their cells are inside it
-    lo, inv, ncell, skeys, start, order = _sorted_cells(xs, ns, cell,
-                                                        cover=np.concatenate([xs, xq]))
-    return _build_csr(xq, np.ascontiguousarray(hq, dtype=np.float64), nq, xs, hs, skeys,
-                      start, order, lo, inv, ncell, 0.0, False, _fill_chunks())
+    lo, inv, ncell, skeys, start, order = _sorted_cells(xs_near, len(sources), cell,
+                                                        cover=xq_near)
+    offsets, indices = _build(xq_near, hq_near, len(queries), xs_near, hs_near, skeys, start,
+                              order, lo, inv, ncell, 0.0, False, _fill_chunks())
+    if len(sources) < ns:
+        indices = sources[indices]
+    if len(queries) < nq:
+        counts = np.zeros(nq + 1, dtype=np.int64)
+        counts[queries + 1] = np.diff(offsets)
+        offsets = np.cumsum(counts)
+    return offsets, indices
+
+
+def _subset(x, h, keep, n):
+    """(x[keep], h[keep]), or x and h themselves when keep is all n points."""
+    if len(keep) == n:
+        return x, h
+    return x[keep], h[keep]
 
 
 def transpose_csr(offsets, indices, n_cols):
