@@ -557,4 +557,5 @@ def material_pass(kind, dim, nq, offsets, indices, x, v, vo, m, rho, h, c, P, R,
     specialised(kind, dim)[1](
         nq, offsets, indices, bounds, x, v, vo, m, rho, h, c, P, R, p, do_work, full_L,
         alpha, beta, use_R, n_exp, inv_wdp, work, work_dev, L, drho, volume_rate,
-        buffers.scalars, buffers.grad, buffers.work, *(_NO_RECORD if record is None else record.arrays()))
+        buffers.scalars, buffers.grad, buffers.work,
+        *(_NO_RECORD if record is None else record.arrays()))

@@ -339,11 +339,12 @@ def cross_pairs(xq, hq, xs, hs):
     if len(queries) == 0:
         return none
     xq_near, hq_near = _subset(xq, hq, queries, nq)
-    sources = _near_box(xs, hs, float(hq_near.max()), *_bounds(xq_near, len(queries)))
+    hq_max = float(hq_near.max())
+    sources = _near_box(xs, hs, hq_max, *_bounds(xq_near, len(queries)))
     if len(sources) == 0:
         return none
     xs_near, hs_near = _subset(xs, hs, sources, ns)
-    cell = 0.5 * SUPPORT * (float(hs_near.max()) + float(hq_near.max())) / _SUBCELLS
+    cell = 0.5 * SUPPORT * (float(hs_near.max()) + hq_max) / _SUBCELLS
     # the grid must cover the query points too, so that their cells are inside it
     lo, inv, ncell, skeys, start, order = _sorted_cells(xs_near, len(sources), cell,
                                                         cover=xq_near)
