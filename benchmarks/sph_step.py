@@ -48,6 +48,10 @@ CASES = {"rings": _rings, "block1e4": lambda: _block(10**4),
          "block1e5": lambda: _block(10**5), "block1e6": lambda: _block(10**6)}
 
 
+#: Neighbour-list builds timed on their own per case; the fastest is reported.
+BUILDS = 5
+
+
 def measure(name, make, threads, steps, repeats):
     """Time `repeats` blocks of `steps` steps after a warm-up and keep the fastest block
     (the machine may be shared: the other load only ever slows a block down); returns a
@@ -72,12 +76,14 @@ def measure(name, make, threads, steps, repeats):
         if best is None or wall < best[0]:
             best = (wall, cpu, dict(solver.timings), solver.neighbours.n_builds - builds0)
     wall, cpu, timings, rebuilds = best
-    # one list build on its own, in steps: its amortised share is this over the steps
-    # between rebuilds (the particles' drift against the skin sets them)
+    # one list build on its own (the best of BUILDS), in steps: its amortised share is this
+    # over the steps between rebuilds (the particles' drift against the skin sets them)
     ps = solver.ps
-    t1 = time.perf_counter()
-    solver.neighbours.build(ps.x, ps.h, ps.n_owned)
-    build = time.perf_counter() - t1
+    build = np.inf
+    for _ in range(BUILDS):
+        t1 = time.perf_counter()
+        solver.neighbours.build(ps.x, ps.h, ps.n_owned)
+        build = min(build, time.perf_counter() - t1)
     n = solver.ps.n_owned
     listed = int(solver.neighbours.offsets[-1])  # neighbours in the list (with skin)
     pairs = int(solver.neighbours.half_offsets[-1])  # pairs, each once, that the passes run
@@ -92,6 +98,7 @@ def measure(name, make, threads, steps, repeats):
         "passes_fraction": passes / wall,
         "material_fraction": timings["material"] / wall,
         "rebuilds": rebuilds,
+        "build_ms": 1e3 * build,
         "build_in_steps": build / (wall / steps),
         # ns per particle-step of each stage of SPHSolver.step (one thread: CPU time)
         "stage_ns": {key: 1e9 * value / (n * steps) for key, value in timings.items()},
@@ -102,7 +109,8 @@ def measure(name, make, threads, steps, repeats):
           f"{out['ns_per_pair']:.1f} ns/pair/pass  search {100 * out['search_fraction']:.0f}%"
           f"  passes {100 * out['passes_fraction']:.0f}%  material "
           f"{100 * out['material_fraction']:.0f}%  rebuilds {out['rebuilds']}  a build = "
-          f"{out['build_in_steps']:.2f} steps\n{'':10s} ns per particle-step: "
+          f"{out['build_in_steps']:.2f} steps ({out['build_ms']:.1f} ms)\n"
+          f"{'':10s} ns per particle-step: "
           + "  ".join(f"{key} {value:.0f}" for key, value in out["stage_ns"].items()))
     return out
 

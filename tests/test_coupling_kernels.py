@@ -1,4 +1,5 @@
-"""Coupling kernels: the binned facet searches give what a scan of every facet gives."""
+"""Coupling kernels against numpy scans: the binned facet searches, the facet reach sums, the
+sub-cell virtual particles and the per-cell block sums."""
 
 import numpy as np
 import pytest
@@ -114,3 +115,119 @@ def test_points_inside_cells_equals_the_scan(dim):
     kernels.points_inside_cells(points, x, cells, np.zeros(0, dtype=np.int64), simplices,
                                 0.0, out)
     assert not out.any()
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_facet_reach_sums_equal_the_scan(dim):
+    """facet_reach_sums over surface.reach_lists: per facet the number of points within
+    its reach, the sum of their h and how many touch it (less than CONTACT_REACH spacing
+    in front of its plane, less than radius + spacing / 2 from its centre along it), as
+    a numpy scan of every facet-point pair gives; an empty spacing counts no touch."""
+    from dolfinx_sph.coupling.matching import CONTACT_REACH
+    from dolfinx_sph.coupling.surface import reach_lists
+
+    rng = np.random.default_rng(11)
+    centre = np.ascontiguousarray(_surface_centres(dim, 30 if dim == 2 else 12, rng, 0.2))
+    normal = np.zeros_like(centre)
+    normal[:, 1] = 1.0
+    tilt = rng.uniform(-0.3, 0.3, len(centre))  # unit normals off the axis
+    normal[:, 0] = np.sin(tilt)
+    normal[:, 1] = np.cos(tilt)
+    radius = rng.uniform(0.4, 0.8, len(centre))
+    reach = rng.uniform(0.8, 2.0, len(centre))
+    x = np.column_stack([rng.uniform(-2.0, 32.0 if dim == 2 else 14.0, 3000),
+                         rng.uniform(-1.0, 2.5, 3000)]
+                        + ([rng.uniform(-2.0, 14.0, 3000)] if dim == 3 else []))
+    h = rng.uniform(0.2, 0.4, len(x))
+    spacing_of = rng.uniform(0.2, 0.6, len(x))
+    offsets, points = reach_lists(centre, reach, x)
+    sums = np.zeros((len(centre), 3))
+    kernels.facet_reach_sums(offsets, points, h, x, np.ascontiguousarray(spacing_of[points]),
+                             centre, radius, normal, CONTACT_REACH, sums)
+    t = x[None, :, :] - centre[:, None, :]
+    within = (t ** 2).sum(axis=2) < reach[:, None] ** 2
+    height = np.einsum("fpd,fd->fp", t, normal)
+    lateral = np.linalg.norm(t - height[:, :, None] * normal[:, None, :], axis=2)
+    touches = within & (height < CONTACT_REACH * spacing_of) & (
+        lateral < radius[:, None] + 0.5 * spacing_of)
+    assert within.sum() > 500 and touches.sum() > 50  # the test has pairs of both kinds
+    assert np.array_equal(sums[:, 0], within.sum(axis=1))
+    assert np.allclose(sums[:, 1], (within * h).sum(axis=1), rtol=1e-13, atol=0.0)
+    assert np.array_equal(sums[:, 2], touches.sum(axis=1))
+    kernels.facet_reach_sums(offsets, points, h, x, np.zeros(0), centre, radius, normal,
+                             CONTACT_REACH, sums)
+    assert not sums[:, 2].any() and np.array_equal(sums[:, 0], within.sum(axis=1))
+
+
+@pytest.mark.parametrize("cell_name", ["quadrilateral", "hexahedron", "triangle"])
+@pytest.mark.parametrize("eps", [1, 3])
+def test_virtual_kinematics_of_distorted_cells(cell_name, eps):
+    """virtual_kinematics on randomly distorted cells: positions and velocities N x and
+    N v at the sub-cell centroids, and volume shares |det J| normalised per cell (1 on
+    simplices), as numpy's einsum and det give them; the shares sum to 1 per cell."""
+    from dolfinx_sph.coupling.subcells import is_simplex, subcell_table
+
+    rng = np.random.default_rng(4)
+    tdim = 3 if cell_name == "hexahedron" else 2
+    nv = {"quadrilateral": 4, "hexahedron": 8, "triangle": 3}[cell_name]
+    ref = np.array([[(a >> d) & 1 for d in range(tdim)] for a in range(nv)], dtype=float)
+    if cell_name == "triangle":
+        ref = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    n_cells = 40
+    x = (ref[None] + 0.25 * rng.uniform(-1, 1, (n_cells, nv, tdim))
+         + rng.uniform(0, 10, (n_cells, 1, tdim))).reshape(-1, tdim)
+    v = rng.standard_normal(x.shape)
+    cells = np.arange(len(x), dtype=np.int32).reshape(n_cells, nv)
+    selected = np.arange(0, n_cells, 2, dtype=np.int64)  # every other cell
+    N, dN = subcell_table(cell_name, eps)
+    ns = N.shape[0]
+    start = 5
+    n = start + len(selected) * ns
+    out_x, out_v, weight = np.zeros((n, tdim)), np.zeros((n, tdim)), np.zeros(n)
+    kernels.virtual_kinematics(x, v, cells, selected, N, dN, is_simplex(cell_name), out_x,
+                               out_v, weight, start)
+    xc, vc = x[cells[selected]], v[cells[selected]]  # (cells, nv, tdim)
+    assert np.allclose(out_x[start:], np.einsum("sa,cad->csd", N, xc).reshape(-1, tdim),
+                       rtol=0.0, atol=1e-13)
+    assert np.allclose(out_v[start:], np.einsum("sa,cad->csd", N, vc).reshape(-1, tdim),
+                       rtol=0.0, atol=1e-13)
+    if is_simplex(cell_name):
+        det = np.ones((len(selected), ns))
+    else:
+        det = np.abs(np.linalg.det(np.einsum("cad,sae->csde", xc, dN)))
+    share = (det / det.sum(axis=1, keepdims=True)).ravel()
+    assert np.allclose(weight[start:], share, rtol=1e-12, atol=0.0)
+    assert np.allclose(weight[start:].reshape(-1, ns).sum(axis=1), 1.0, rtol=1e-14)
+    if not is_simplex(cell_name) and eps > 1:
+        assert share.std() > 1e-3  # distorted cells: unequal shares, the test can see them
+    assert not weight[:start].any()  # rows before start untouched
+
+
+def test_block_sums_equal_numpy():
+    """block_sums: the row sums of consecutive blocks, empty blocks included, as numpy's
+    add.reduceat gives for the non-empty ones."""
+    rng = np.random.default_rng(2)
+    values = rng.standard_normal((50, 3))
+    offsets = np.array([0, 8, 8, 16, 43, 50], dtype=np.int64)
+    out = np.full((5, 3), np.nan)
+    kernels.block_sums(offsets, values, out)
+    expected = np.array([values[a:b].sum(axis=0) for a, b in zip(offsets[:-1], offsets[1:])])
+    assert np.allclose(out, expected, rtol=1e-14, atol=1e-15)
+    assert np.array_equal(out[1], np.zeros(3))
+
+
+def test_gather_weighted_is_the_transpose_of_spread_weighted():
+    """gather_weighted gives numpy's weighted gather, and it is the transpose of
+    spread_weighted: sum f_nodes . v = sum f . gather(v) to round-off (the power balance
+    of the surface transfer rests on it)."""
+    rng = np.random.default_rng(8)
+    node = rng.integers(0, 30, (200, 4))
+    weight = rng.uniform(0.0, 1.0, (200, 4))
+    values = rng.standard_normal((30, 3))
+    force = rng.standard_normal((200, 3))
+    gathered = kernels.gather_weighted(node, weight, values)
+    assert np.allclose(gathered, np.einsum("ia,iad->id", weight, values[node]), rtol=1e-13,
+                       atol=1e-14)
+    f_nodes = np.zeros((30, 3))
+    kernels.spread_weighted(node, weight, force, f_nodes)
+    assert np.sum(f_nodes * values) == pytest.approx(np.sum(force * gathered), rel=1e-13)

@@ -5,7 +5,6 @@ import math
 import numpy as np
 from numba import njit
 
-from dolfinx_sph.fe.kernels import determinant
 from dolfinx_sph.sph.kernels import kernel_value
 
 # Edges of a facet whose longest one is the facet size L_n, as local vertex pairs:
@@ -86,6 +85,44 @@ def facet_geometry(x, facet_nodes, edges, inner_nodes, centre, size, radius, nor
         normal[f, 1] = sign * n1 / length
         if dim == 3:
             normal[f, 2] = sign * n2 / length
+
+
+@njit(cache=True)
+def facet_reach_sums(offsets, points, h, x, spacing, centre, radius, normal, contact_reach,
+                     sums):
+    """Per facet f, over the points of its reach list ``points[offsets[f]:offsets[f + 1]]``
+    (:func:`~dolfinx_sph.coupling.surface.reach_lists`): sums[f] = (their number, the sum
+    of their h, how many touch the facet). A point touches when it is less than
+    ``contact_reach`` spacing[k] (its spacing, one per listed point) in front of the facet's
+    plane and less than the facet's radius + spacing[k] / 2 from its centre along the
+    plane; an empty spacing skips the touch count (tied mode). One pass: the bincounts,
+    gathers and norms it replaces took 0.3 ms a step on the Hertz contact's 324 facets.
+    """
+    dim = x.shape[1]
+    touch = spacing.shape[0] > 0
+    for f in range(offsets.shape[0] - 1):
+        number = 0.0
+        h_sum = 0.0
+        touching = 0.0
+        for k in range(offsets[f], offsets[f + 1]):
+            p = points[k]
+            number += 1.0
+            h_sum += h[p]
+            if touch:
+                height = 0.0
+                r2 = 0.0
+                for d in range(dim):
+                    t = x[p, d] - centre[f, d]
+                    height += t * normal[f, d]
+                    r2 += t * t
+                # the normal is a unit vector: |t - (t.n) n|^2 = |t|^2 - (t.n)^2
+                lateral = math.sqrt(max(r2 - height * height, 0.0))
+                if (height < contact_reach * spacing[k]
+                        and lateral < radius[f] + 0.5 * spacing[k]):
+                    touching += 1.0
+        sums[f, 0] = number
+        sums[f, 1] = h_sum
+        sums[f, 2] = touching
 
 
 @njit(cache=True)
@@ -182,16 +219,49 @@ def reached_cells(x, cells, candidates, centre, radius, depth, facet_eps, cell_e
         cell_eps[k] = best
 
 
+@njit(inline="always")
+def _jacobian_determinant(xc, dN, s, nv, dim):
+    """det J of the map x = sum_a x_a N_a at sub-cell s, with the cell's nodes gathered in
+    xc (zero past dim). Scalar entries: a 3 x 3 array's entries went through memory at
+    every addition and took three quarters of virtual_kinematics' time."""
+    j00 = j01 = j02 = j10 = j11 = j12 = j20 = j21 = j22 = 0.0
+    for a in range(nv):
+        g0 = dN[s, a, 0]
+        g1 = dN[s, a, 1]
+        g2 = dN[s, a, 2] if dim == 3 else 0.0
+        x0, x1, x2 = xc[a, 0], xc[a, 1], xc[a, 2]
+        j00 += x0 * g0
+        j01 += x0 * g1
+        j02 += x0 * g2
+        j10 += x1 * g0
+        j11 += x1 * g1
+        j12 += x1 * g2
+        j20 += x2 * g0
+        j21 += x2 * g1
+        j22 += x2 * g2
+    if dim == 2:
+        return j00 * j11 - j01 * j10
+    return (j00 * (j11 * j22 - j12 * j21) - j01 * (j10 * j22 - j12 * j20)
+            + j02 * (j10 * j21 - j11 * j20))
+
+
 @njit(cache=True)
 def virtual_kinematics(x, v, cells, selected, N, dN, simplex, out_x, out_v, weight, start):
     """Positions and velocities of the sub-cell virtual particles of the selected cells
     (x_vp = N x_nodes, v_vp = N v_nodes) and, if weight has room, each sub-cell's share of
-    its cell's volume (|det J| at the sub-cell centroid, normalised per cell)."""
+    its cell's volume (|det J| at the sub-cell centroid, normalised per cell). A cell's
+    nodes are gathered once for its sub-cells."""
     ns, nv = N.shape
     dim = x.shape[1]
     with_weight = weight.shape[0] > 0
+    xc = np.zeros((nv, 3))
+    vc = np.zeros((nv, 3))
     for k in range(selected.shape[0]):
         c = selected[k]
+        for a in range(nv):
+            for d in range(dim):
+                xc[a, d] = x[cells[c, a], d]
+                vc[a, d] = v[cells[c, a], d]
         total = 0.0
         for s in range(ns):
             i = start + k * ns + s
@@ -199,26 +269,28 @@ def virtual_kinematics(x, v, cells, selected, N, dN, simplex, out_x, out_v, weig
                 px = 0.0
                 pv = 0.0
                 for a in range(nv):
-                    px += N[s, a] * x[cells[c, a], d]
-                    pv += N[s, a] * v[cells[c, a], d]
+                    px += N[s, a] * xc[a, d]
+                    pv += N[s, a] * vc[a, d]
                 out_x[i, d] = px
                 out_v[i, d] = pv
             if with_weight:
-                if simplex:
-                    weight[i] = 1.0
-                else:
-                    J = np.zeros((3, 3))
-                    for d in range(dim):
-                        for e in range(dim):
-                            s_de = 0.0
-                            for a in range(nv):
-                                s_de += x[cells[c, a], d] * dN[s, a, e]
-                            J[d, e] = s_de
-                    weight[i] = abs(determinant(J, dim))
+                weight[i] = 1.0 if simplex else abs(_jacobian_determinant(xc, dN, s, nv, dim))
                 total += weight[i]
         if with_weight:
             for s in range(ns):
                 weight[start + k * ns + s] /= total
+
+
+@njit(cache=True)
+def block_sums(offsets, values, out):
+    """out[b] = the sum of the rows values[offsets[b]:offsets[b + 1]] (a cell's sub-cell
+    virtual particles are consecutive rows)."""
+    for b in range(offsets.shape[0] - 1):
+        for d in range(values.shape[1]):
+            total = 0.0
+            for i in range(offsets[b], offsets[b + 1]):
+                total += values[i, d]
+            out[b, d] = total
 
 
 @njit(cache=True)
@@ -250,6 +322,21 @@ def spread_weighted(node, weight, force, f_nodes):
             n = node[i, a]
             for d in range(dim):
                 f_nodes[n, d] += w * force[i, d]
+
+
+@njit(cache=True)
+def gather_weighted(node, weight, values):
+    """Row i: sum_a weight[i, a] values[node[i, a]] (the transpose of
+    :func:`spread_weighted`: the nodes' velocity at each transfer point, one pass
+    without numpy's (n, nodes, dim) gather)."""
+    out = np.zeros((node.shape[0], values.shape[1]))
+    for i in range(node.shape[0]):
+        for a in range(node.shape[1]):
+            w = weight[i, a]
+            n = node[i, a]
+            for d in range(values.shape[1]):
+                out[i, d] += w * values[n, d]
+    return out
 
 
 @njit(cache=True)
@@ -369,8 +456,53 @@ def projection_coordinates(p, x, nodes):
         a11 += e2 * e2
         b0 += e1 * r
         b1 += e2 * r
+    return _solve_gram(a00, a01, a11, b0, b1)
+
+
+@njit(inline="always")
+def _solve_gram(a00, a01, a11, b0, b1):
+    """(s, t) solving the symmetric 2 x 2 system [[a00, a01], [a01, a11]] (s, t) = (b0, b1)."""
     det = a00 * a11 - a01 * a01
     return (a11 * b0 - a01 * b1) / det, (a00 * b1 - a01 * b0) / det
+
+
+#: Gauss-Newton iterations of a projection on a bilinear face at most, and the change of
+#: its coordinates (u, w in [0, 1]) below which it has converged (it stops there: 2 to 8
+#: iterations on the Hertz block's faces, where all 8 were run before).
+_PROJECTION_ITERATIONS = 8
+_PROJECTION_TOL = 1e-13
+
+
+@njit(cache=True)
+def _bilinear_projection(xv, i, x, nodes):
+    """(u, w) in [0, 1]^2 of the point of the bilinear face X = sum N_a x_a, N = ((1-u)
+    (1-w), u (1-w), (1-u) w, u w) nearest to xv[i]: Gauss-Newton, clamped to the face."""
+    u, w = 0.5, 0.5
+    for _ in range(_PROJECTION_ITERATIONS):
+        g00, g01, g11, r0, r1 = 0.0, 0.0, 0.0, 0.0, 0.0
+        for d in range(x.shape[1]):
+            xa = x[nodes[0], d]
+            xb = x[nodes[1], d]
+            xc = x[nodes[2], d]
+            xd = x[nodes[3], d]
+            X = ((1 - u) * (1 - w) * xa + u * (1 - w) * xb + (1 - u) * w * xc
+                 + u * w * xd)
+            du = (1 - w) * (xb - xa) + w * (xd - xc)
+            dw = (1 - u) * (xc - xa) + u * (xd - xb)
+            res = xv[i, d] - X
+            g00 += du * du
+            g01 += du * dw
+            g11 += dw * dw
+            r0 += du * res
+            r1 += dw * res
+        step_u, step_w = _solve_gram(g00, g01, g11, r0, r1)
+        u_new = min(1.0, max(0.0, u + step_u))
+        w_new = min(1.0, max(0.0, w + step_w))
+        converged = abs(u_new - u) < _PROJECTION_TOL and abs(w_new - w) < _PROJECTION_TOL
+        u, w = u_new, w_new
+        if converged:
+            break
+    return u, w
 
 
 @njit(cache=True)
@@ -410,28 +542,7 @@ def facet_transfer(xv, x, facet_nodes, facet, weight, node):
             weight[i, 1] = l1
             weight[i, 2] = l2
         else:
-            # bilinear face X = sum N_a x_a, N = ((1-u)(1-w), u(1-w), (1-u)w, uw): Gauss-Newton
-            u, w = 0.5, 0.5
-            for _ in range(8):
-                g00, g01, g11, r0, r1 = 0.0, 0.0, 0.0, 0.0, 0.0
-                for d in range(dim):
-                    xa = x[facet_nodes[f, 0], d]
-                    xb = x[facet_nodes[f, 1], d]
-                    xc = x[facet_nodes[f, 2], d]
-                    xd = x[facet_nodes[f, 3], d]
-                    X = ((1 - u) * (1 - w) * xa + u * (1 - w) * xb + (1 - u) * w * xc
-                         + u * w * xd)
-                    du = (1 - w) * (xb - xa) + w * (xd - xc)
-                    dw = (1 - u) * (xc - xa) + u * (xd - xb)
-                    res = xv[i, d] - X
-                    g00 += du * du
-                    g01 += du * dw
-                    g11 += dw * dw
-                    r0 += du * res
-                    r1 += dw * res
-                det = g00 * g11 - g01 * g01
-                u = min(1.0, max(0.0, u + (g11 * r0 - g01 * r1) / det))
-                w = min(1.0, max(0.0, w + (g00 * r1 - g01 * r0) / det))
+            u, w = _bilinear_projection(xv, i, x, facet_nodes[f])
             weight[i, 0] = (1 - u) * (1 - w)
             weight[i, 1] = u * (1 - w)
             weight[i, 2] = (1 - u) * w

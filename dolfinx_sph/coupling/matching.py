@@ -19,7 +19,7 @@ from mpi4py import MPI
 from dolfinx_sph.coupling import kernels
 from dolfinx_sph.coupling.slave import MasterSlaveCoupling
 from dolfinx_sph.coupling.subcells import subcell_table
-from dolfinx_sph.coupling.surface import CouplingSurface, reach_pairs
+from dolfinx_sph.coupling.surface import CouplingSurface, reach_lists
 from dolfinx_sph.parallel.exchange import forward, return_to_owner, route_from_csr
 from dolfinx_sph.parallel.ghosts import send_to_boxes
 from dolfinx_sph.sph import SUPPORT, Sources, cross_pairs
@@ -226,19 +226,17 @@ class MatchingDegreeCoupling:
         if self.comm.size > 1:
             h_max = self.comm.allreduce(h_max, op=MPI.MAX)
         reach = self.k * np.maximum(size, h_max)
-        count, hsum = np.zeros(len(size)), np.zeros(len(size))
-        touching = np.zeros(len(size))
+        sums = np.zeros((len(size), 3))  # per facet: particles, sum of their h, touching
         if len(size) and len(xp):
-            rows, near = reach_pairs(centre, reach, xp)
-            count = np.bincount(rows, minlength=len(size)).astype(np.float64)
-            hsum = np.bincount(rows, weights=hp[near], minlength=len(size))
-            if self.mode == "contact":
-                touching = np.bincount(rows, weights=self._touches(
-                    near, centre[rows], radius[rows], normal[rows]), minlength=len(size))
+            offsets, near = reach_lists(centre, reach, xp)
+            # the touch test is contact mode's (reference spacing per listed particle)
+            spacing = (self._solver.reference_spacing(near) if self.mode == "contact"
+                       else np.zeros(0))
+            kernels.facet_reach_sums(offsets, near, hp, xp, spacing, centre, radius, normal,
+                                     CONTACT_REACH, sums)
         if self.comm.size > 1:
-            every = np.concatenate([count, hsum, touching])
-            self.comm.Allreduce(MPI.IN_PLACE, every, op=MPI.SUM)
-            count, hsum, touching = np.split(every, 3)
+            self.comm.Allreduce(MPI.IN_PLACE, sums, op=MPI.SUM)
+        count, hsum, touching = sums.T
         active = count > 0
         if self.mode == "contact":
             # only the facets that a particle's volume reaches: the pairs then act from
@@ -253,16 +251,6 @@ class MatchingDegreeCoupling:
             ratio = size[active] / (self.beta * h_mean[active])
             eps[active] = np.maximum(1, np.ceil(ratio - 1e-9)).astype(np.int64)
         return eps, h_mean, centre, size, radius, normal
-
-    def _touches(self, particles, centre, radius, normal):
-        """1.0 where the owned particle touches the facet of the same row (contact mode,
-        :data:`CONTACT_REACH`), else 0.0."""
-        spacing = self._solver.reference_spacing(particles)
-        offset = self._solver.ps.x[particles] - centre
-        height = np.einsum("pd,pd->p", offset, normal)
-        lateral = np.linalg.norm(offset - height[:, None] * normal, axis=1)
-        return ((height < CONTACT_REACH * spacing)
-                & (lateral < radius + 0.5 * spacing)).astype(np.float64)
 
     # -- virtual particles ----------------------------------------------------------------
     def make_sources(self):
@@ -345,6 +333,8 @@ class MatchingDegreeCoupling:
         self._groups = []
         self._sources = None
         self._active = active
+        # this step's facet geometry, for tensile's test (the nodes do not move before it)
+        self._geometry = centre, size, radius, normal
         self._facet_eps = eps
         if len(active) == 0:
             self._vp_cell = self._vp_facet = np.zeros(0, dtype=np.int64)
@@ -509,7 +499,7 @@ class MatchingDegreeCoupling:
             # virtual particle: the power difference F . (vbar_vp - vbar_facet point) over
             # the kick is what the particles gave and the nodes did not get
             force, weight, node, slip_old = self._moved_force
-            slip_new = v_moved - np.einsum("ia,iad->id", weight, v_nodes[node])
+            slip_new = v_moved - kernels.gather_weighted(node, weight, v_nodes)
             energy = energy + solid._dt_kick * np.einsum(
                 "id,id->i", force, 0.5 * (slip_old + slip_new))
             self._moved_force = None
@@ -531,11 +521,11 @@ class MatchingDegreeCoupling:
         if self.mode != "contact" or self._sources is None:
             return None
         if not self._parallel:
-            return _pulled_out(self._sources.x, force, self.solid, self)
+            return _pulled_out(self._sources.x, force, self)
         # the decision is the owner's, on the reaction summed over all copies; every copy
         # of a virtual particle gets it
         total = self._collect(force)
-        pulled = _pulled_out(self._sources.x, total, self.solid, self).astype(np.uint8)
+        pulled = _pulled_out(self._sources.x, total, self).astype(np.uint8)
         return forward(self._route, {"pulled": pulled}, ["pulled"])["pulled"].astype(bool)
 
     def keep_only(self, mask):
@@ -597,7 +587,7 @@ class MatchingDegreeCoupling:
             elif self.transfer == "surface":
                 weight, node = self._transfer_points()
                 kernels.spread_weighted(node, weight, np.ascontiguousarray(force), f_nodes)
-                v_transfer = np.einsum("ia,iad->id", weight, solid.v[node])
+                v_transfer = kernels.gather_weighted(node, weight, solid.v)
                 power_transfer = np.einsum("id,id->i", force, v_transfer)
                 self._moved_force = (force, weight, node, self._vp_v - v_transfer)
             else:
@@ -661,7 +651,7 @@ class MatchingDegreeCoupling:
         # the slip of the virtual particles against their transfer points (absorb_energy)
         v_facets = surface.facet_coordinates(self.solid.v).reshape(-1, dim)
         self._moved_force = (force, weight, slot,
-                             self._vp_v - np.einsum("ia,iad->id", weight, v_facets[slot]))
+                             self._vp_v - kernels.gather_weighted(slot, weight, v_facets))
         rank, row = surface.owner(slot[:, 0] // nfv)
         route = route_from_csr(self.comm, np.arange(n + 1), rank)
         got = forward(route, {"row": row, "w": weight, "f": force}, ["row", "w", "f"])
@@ -669,7 +659,7 @@ class MatchingDegreeCoupling:
         w, f = got["w"], got["f"]
         kernels.spread_weighted(node, np.ascontiguousarray(w), np.ascontiguousarray(f),
                                 f_nodes)
-        v_transfer = np.einsum("ia,iad->id", w, self.solid.v[node])
+        v_transfer = kernels.gather_weighted(node, w, self.solid.v)
         return np.einsum("id,id->i", f, v_transfer)
 
     def _transfer_points(self):
@@ -722,7 +712,7 @@ class MatchingDegreeCoupling:
                                 push_impulse=done["impulse"])
 
 
-def _pulled_out(x, force, solid, coupling):
+def _pulled_out(x, force, coupling):
     """Virtual particles of the cells that the particles pull out of the solid: the net
     reaction on the cell's virtual particles points along the outward normal of the
     coupling facet nearest to them.
@@ -732,19 +722,21 @@ def _pulled_out(x, force, solid, coupling):
     the surface gives some) would drop a compressed cell and open a hole (measured: 2
     particles inside a block's corner cells at 3 km/s with the per-particle test).
     """
-    centre, size, _, normal = coupling.surface.geometry(solid.x)
+    centre, size, _, normal = coupling._geometry
     if len(centre) == 0 or len(x) == 0:
         return np.zeros(len(x), dtype=bool)
-    cells, vp_cell = np.unique(coupling._vp_cell, return_inverse=True)
-    count = np.bincount(vp_cell, minlength=len(cells))[:, None]
-    net = np.stack([np.bincount(vp_cell, weights=force[:, d], minlength=len(cells))
-                    for d in range(force.shape[1])], axis=1)
-    where = np.stack([np.bincount(vp_cell, weights=x[:, d], minlength=len(cells))
-                      for d in range(x.shape[1])], axis=1) / count
-    nearest = np.empty(len(cells), dtype=np.int64)
-    kernels.nearest_centre(np.ascontiguousarray(where), centre, float(size.max()), nearest)
+    # the rows of each cell's virtual particles: the groups are blocks of whole cells
+    blocks = np.concatenate([start + N.shape[0] * np.arange(len(selected))
+                             for selected, N, _, start in coupling._groups] + [[len(x)]])
+    n_cells = len(blocks) - 1
+    net, where = np.empty((n_cells, force.shape[1])), np.empty((n_cells, x.shape[1]))
+    kernels.block_sums(blocks, np.ascontiguousarray(force), net)
+    kernels.block_sums(blocks, np.ascontiguousarray(x), where)
+    where /= np.diff(blocks)[:, None]
+    nearest = np.empty(len(net), dtype=np.int64)
+    kernels.nearest_centre(where, centre, float(size.max()), nearest)
     pulled = np.einsum("cd,cd->c", net, normal[nearest]) > 0.0
-    return pulled[vp_cell]
+    return np.repeat(pulled, np.diff(blocks))
 
 
 def _take_mean(sources, sums, density, stress, q, blend):

@@ -15,8 +15,8 @@ def _tag_list(tags):
     return [tags] if np.isscalar(tags) else list(tags)
 
 
-def reach_pairs(centre, reach, x):
-    """The pairs (facet, point) of each point of x within a facet's reach of its centre.
+def reach_lists(centre, reach, x):
+    """For each facet, the points of x within its reach of its centre (CSR).
 
     The search (:func:`~dolfinx_sph.sph.cross_pairs`) takes only the facets whose reach
     meets the points' box and the points in the box of those facets' reaches, so the
@@ -28,11 +28,17 @@ def reach_pairs(centre, reach, x):
         x: (N, dim) points.
 
     Returns:
-        (facet, point): per pair, the indices into centre and into x.
+        (offsets, points): the points of facet f are ``points[offsets[f]:offsets[f + 1]]``,
+        indices into x.
     """
     # cross_pairs' criterion r < SUPPORT (h_q + h_s) / 2 with h_s = 0 is r < reach
-    offsets, points = cross_pairs(centre, 2.0 * np.asarray(reach) / SUPPORT, x,
-                                  np.zeros(len(x)))
+    return cross_pairs(centre, 2.0 * np.asarray(reach) / SUPPORT, x, np.zeros(len(x)))
+
+
+def reach_pairs(centre, reach, x):
+    """The pairs of :func:`reach_lists` as two arrays (facet, point): per pair, the
+    indices into centre and into x."""
+    offsets, points = reach_lists(centre, reach, x)
     return np.repeat(np.arange(len(centre)), np.diff(offsets)), points
 
 

@@ -54,31 +54,45 @@ def _extend_bounds(x, n, lo, hi):
             hi[a] = max(hi[a], x[i, a])
 
 
-def _bounds(x, n, extra=None):
+@njit(cache=True)
+def _box(x, n, extra):
     """(lo, hi) of the box of x[:n] and of the points of extra; zeros when both are empty."""
     dim = x.shape[1]
     lo, hi = np.full(dim, np.inf), np.full(dim, -np.inf)
     _extend_bounds(x, n, lo, hi)
-    if extra is not None:
-        _extend_bounds(extra, extra.shape[0], lo, hi)
+    _extend_bounds(extra, extra.shape[0], lo, hi)
     if lo[0] > hi[0]:
         return np.zeros(dim), np.zeros(dim)
     return lo, hi
 
 
+def _bounds(x, n, extra=None):
+    """(lo, hi) of the box of x[:n] and of the points of extra; zeros when both are empty."""
+    return _box(x, n, x[:0] if extra is None else extra)
+
+
+@njit(cache=True)
+def _grid_of_box(lo, hi, cell_size):
+    """Origin (3,), padded cell counts (3,) and their product (float: it may pass int64)
+    of a grid of cells covering the box [lo, hi]."""
+    lo3 = np.zeros(3)
+    ncell = np.ones(3, dtype=np.int64)
+    total = 1.0
+    for a in range(lo.shape[0]):
+        lo3[a] = lo[a]
+        ncell[a] = int(math.floor((hi[a] - lo[a]) / cell_size)) + 1 + 2 * _SUBCELLS
+        total *= ncell[a]
+    return lo3, ncell, total
+
+
 def _grid(x, n, cell_size, extra=None):
     """Origin and padded cell counts of a grid of cells covering x[:n] (and extra)."""
-    dim = x.shape[1]
-    lo, hi = _bounds(x, n, extra)
-    ncell = np.ones(3, dtype=np.int64)
-    ncell[:dim] = np.floor((hi - lo) / cell_size).astype(np.int64) + 1 + 2 * _SUBCELLS
-    if float(np.prod(ncell.astype(np.float64))) > _MAX_KEY:
+    lo3, ncell, total = _grid_of_box(*_bounds(x, n, extra), cell_size)
+    if total > _MAX_KEY:
         raise ValueError(
             "neighbour search: the particle cloud spans too many cells; remove particles that "
             "flew far away or increase the smoothing length"
         )
-    lo3 = np.zeros(3)
-    lo3[:dim] = lo
     return lo3, ncell
 
 
@@ -155,17 +169,38 @@ def _candidates(i, xq, sorted_keys, cell_start, lo, inv_cell, ncell):
     return count
 
 
+@njit(inline="always")
+def _coordinates(x, i, dim):
+    """(x0, x1, x2) of point i, zeros past dim."""
+    return (x[i, 0], x[i, 1] if dim >= 2 else 0.0, x[i, 2] if dim == 3 else 0.0)
+
+
+@njit(inline="always")
+def _distance2(dim, q0, q1, q2, x, j):
+    """|q - x_j|^2 written out per dimension: a loop over a run-time dim keeps LLVM from
+    unrolling it, and the distance pass then ran 2.3 times slower."""
+    d0 = q0 - x[j, 0]
+    if dim == 1:
+        return d0 * d0
+    d1 = q1 - x[j, 1]
+    if dim == 2:
+        return d0 * d0 + d1 * d1
+    d2 = q2 - x[j, 2]
+    return d0 * d0 + d1 * d1 + d2 * d2
+
+
 @njit(cache=True)
 def _search_one(i, xq, hq, x, h, sorted_keys, cell_start, order, lo, inv_cell, ncell, skin,
                 exclude, out, base):
-    """Neighbours of query point i: their number, stored in out[base:base + count] if out
-    is not empty. Branch-free on the distance test (a third of the candidates are
-    neighbours, in no order: a jump per candidate would be mispredicted often), so out
-    needs one slot per candidate from base on."""
+    """Neighbours of query point i: their number, stored in out[base:base + count].
+    Branch-free on the distance test (a third of the candidates are neighbours, in no
+    order: a jump per candidate would be mispredicted often), so out needs one slot per
+    candidate from base on; every candidate is written (a test whether to write cost a
+    quarter of the pass)."""
     dim = x.shape[1]
     cx, cy, cz = _query_cells(i, xq, lo, inv_cell, ncell)
+    q0, q1, q2 = _coordinates(xq, i, dim)
     hi = hq[i]
-    write = out.shape[0] > 0
     count = 0
     zr = _SUBCELLS if dim == 3 else 0
     yr = _SUBCELLS if dim >= 2 else 0
@@ -174,14 +209,9 @@ def _search_one(i, xq, hq, x, h, sorted_keys, cell_start, order, lo, inv_cell, n
             s, e = _row(dz, dy, cx, cy, cz, sorted_keys, cell_start, ncell)
             for t in range(s, e):
                 j = order[t]
-                r2 = 0.0
-                for a in range(dim):
-                    d = xq[i, a] - x[j, a]
-                    r2 += d * d
                 rc = 0.5 * SUPPORT * (hi + h[j]) + skin
-                inside = (r2 < rc * rc) & (j != exclude)
-                if write:
-                    out[base + count] = j
+                inside = (_distance2(dim, q0, q1, q2, x, j) < rc * rc) & (j != exclude)
+                out[base + count] = j
                 count += inside
     return count
 
@@ -202,7 +232,6 @@ def _build_csr_form(xq, hq, n_query, x, h, sorted_keys, cell_start, order, lo, i
     width = max(bound.max(), 1)
     bound = np.cumsum(bound)
     counts = np.zeros(n_query + 1, dtype=np.int64)
-    none = np.empty(0, dtype=np.int64)
     if bound[n_query] <= max_slots:
         # one distance pass into each query's candidate slots, then packed
         slots = np.empty(max(bound[n_query], 1), dtype=np.int64)
@@ -216,14 +245,17 @@ def _build_csr_form(xq, hq, n_query, x, h, sorted_keys, cell_start, order, lo, i
             for t in range(counts[i + 1]):
                 indices[offsets[i] + t] = slots[bound[i] + t]
         return offsets, indices
-    for i in prange(n_query):
-        exclude = i if self_exclude else -1
-        counts[i + 1] = _search_one(i, xq, hq, x, h, sorted_keys, cell_start, order, lo,
-                                    inv_cell, ncell, skin, exclude, none, 0)
+    # two distance passes in chunks, each with a scratch row of one slot per candidate:
+    # the first counts, the second fills
+    n_chunks = min(n_chunks, n_query)
+    for c in prange(n_chunks):
+        scratch = np.empty(width, dtype=np.int64)
+        for i in range(c * n_query // n_chunks, (c + 1) * n_query // n_chunks):
+            exclude = i if self_exclude else -1
+            counts[i + 1] = _search_one(i, xq, hq, x, h, sorted_keys, cell_start, order, lo,
+                                        inv_cell, ncell, skin, exclude, scratch, 0)
     offsets = np.cumsum(counts)
     indices = np.empty(offsets[n_query], dtype=np.int64)
-    # the fill pass in chunks, each with a scratch row of one slot per candidate
-    n_chunks = min(n_chunks, n_query)
     for c in prange(n_chunks):
         scratch = np.empty(width, dtype=np.int64)
         for i in range(c * n_query // n_chunks, (c + 1) * n_query // n_chunks):
@@ -262,15 +294,29 @@ def _sorted_cells(x, n, cell_size, cover=None):
     lo, ncell = _grid(x, n, cell_size, cover)
     inv = 1.0 / cell_size
     keys = _keys(x, 0, n, lo, inv, ncell)
-    order = np.argsort(keys, kind="stable").astype(np.int64)
-    skeys = keys[order]
-    total = int(np.prod(ncell))
-    if total <= _DENSE_CELLS_PER_POINT * n + 1024:
-        start = np.zeros(total + 1, dtype=np.int64)
-        np.cumsum(np.bincount(skeys, minlength=total), out=start[1:])
-    else:
-        start = np.zeros(0, dtype=np.int64)
+    # numpy's stable sort, not numba's: it takes the runs of keys that stay sorted between
+    # builds (the solver keeps its particles in cell order), 0.02 ms against 0.6 for 17 600
+    order = np.argsort(keys, kind="stable")
+    skeys, start = _cell_starts(keys, order, ncell, _DENSE_CELLS_PER_POINT * n + 1024)
     return lo, inv, ncell, skeys, start, order
+
+
+@njit(cache=True)
+def _cell_starts(keys, order, ncell, dense_limit):
+    """(sorted keys, start of each cell in them): the starts are dense when the grid has
+    at most dense_limit cells, else empty (rows are then found by binary search). Compiled:
+    numpy's gather, bincount and cumsum cost tens of microseconds each on the few hundred
+    points of a coupling search."""
+    skeys = keys[order]
+    total = ncell[0] * ncell[1] * ncell[2]
+    if total > dense_limit:
+        return skeys, np.zeros(0, dtype=np.int64)
+    start = np.zeros(total + 1, dtype=np.int64)
+    for k in range(skeys.shape[0]):
+        start[skeys[k] + 1] += 1
+    for c in range(total):
+        start[c + 1] += start[c]
+    return skeys, start
 
 
 def neighbour_pairs(x, h, *, n_query=None, skin=0.0, n_sources=None):
