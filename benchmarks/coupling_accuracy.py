@@ -16,7 +16,9 @@ Two cases, each at four resolutions per method (coupling.problems):
   exact Hertz history. Methods: matching degree, plain hybrid, master-slave, and FE only
   (an O-grid ball, penalty contact; cells across the ball).
 
-For every run the coupling's share of the step time (``Simulation.timings``) is recorded.
+For every run the coupling's share of the step time (``Simulation.timings``) is recorded,
+and the share with the particles' pair passes with the virtual particles (which the SPH
+stage runs) counted as coupling time too.
 Writes ``coupling_transmission.csv``, ``coupling_hertz.csv`` and a PNG of each (figures
 against resolution and against wall time) to ``docs/report/`` or ``--output``; the last
 line printed is one JSON object with the finest resolution's errors, wall times and
@@ -102,7 +104,8 @@ def hertz_case(resolutions, hourglass_stiffness=0.0):
 def _echo(case, row, key):
     print(f"{case:13s} {row['method']:26s} {row['resolution']:>5g}  {key} "
           f"{row[key]:.4g}  wall {row['wall_time']:.2f} s  coupling "
-          f"{100 * row['coupling_share']:.0f} %", flush=True)
+          f"{100 * row['coupling_share']:.0f} % (with the virtual pairs "
+          f"{100 * row['coupling_pair_share']:.0f} %)", flush=True)
 
 
 def main(argv=None):
@@ -134,7 +137,8 @@ def main(argv=None):
         plot_case(case, folder)
         summary[case["name"]] = {
             method: {key: row[key] for key in ("resolution", *[m[0] for m in case["metrics"]],
-                                                "wall_time", "coupling_share")}
+                                                "wall_time", "coupling_share",
+                                                "coupling_pair_share")}
             for method, row in case["finest"].items()}
     summary["wall_time"] = time.perf_counter() - start
     print(f"coupling_accuracy: {folder} ({summary['wall_time']:.0f} s)")

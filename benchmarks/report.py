@@ -461,8 +461,7 @@ def transmission_row(method, resolution, r):
     return {"method": method, "resolution": resolution, "reflected": r["reflected"],
             "transmitted": r["transmitted"],
             "transmission_error": abs(r["transmitted"] - 1.0),
-            "wall_time": r["wall_time"], "steps": r["steps"],
-            "coupling_share": coupling_share(r["timings"]),
+            "wall_time": r["wall_time"], "steps": r["steps"], **coupling_shares(r),
             "particles": r["particles"], "cells": r["cells"]}
 
 
@@ -542,11 +541,20 @@ def case_gurney(spacings):
 
 
 # -- Hertz impact (verification.md section 2) -----------------------------------------
-def coupling_share(timings):
+def coupling_share(timings, virtual_pair_time=0.0):
     """Coupling seconds over the step's (FE + SPH + coupling) seconds
-    (``Simulation.timings``)."""
+    (``Simulation.timings``); with virtual_pair_time (the particles' passes with the
+    virtual particles, part of the SPH seconds) counted as coupling seconds too."""
     total = sum(timings.values())
-    return timings["coupling"] / total if total > 0.0 else 0.0
+    return (timings["coupling"] + virtual_pair_time) / total if total > 0.0 else 0.0
+
+
+def coupling_shares(r):
+    """The two shares of a coupled run's result r: "coupling_share" (the coupling's own
+    stage: virtual particles made, forces returned) and "coupling_pair_share" (with the
+    particles' pair passes with the virtual particles, which the SPH stage runs)."""
+    return {"coupling_share": coupling_share(r["timings"]),
+            "coupling_pair_share": coupling_share(r["timings"], r["virtual_pair_time"])}
 
 
 def hourglass_stiffness_arg(text):
@@ -573,8 +581,9 @@ def case_hertz(resolutions, *, hourglass_stiffness=0.0):
                              **({} if method == "fe-penalty" else {"ratio": HERTZ_BLOCK_RATIO}))
             rows.append({"method": label, "resolution": n,
                          **{k: v for k, v in r.items()
-                            if k not in ("method", "n", "history", "timings")},
-                         "coupling_share": coupling_share(r["timings"])})
+                            if k not in ("method", "n", "history", "timings",
+                                         "virtual_pair_time")},
+                         **coupling_shares(r)})
     ref = hertz_reference()
     return {"name": "hertz", "title": "Hertz impact: contact time and peak force",
             "reference": f"verification.md section 2 at {HERTZ_SPEED:g} m/s (the worked "

@@ -144,9 +144,10 @@ def test_hertz_every_method_and_the_matching_bound(quick_report):
     assert all(r["penetrations"] == 0 for r in _rows(figures, "hertz", "matching"))
 
 def test_coupling_accuracy_quick(tmp_path):
-    """benchmarks/coupling_accuracy.py --quick: its files, and the matching degree's
+    """benchmarks/coupling_accuracy.py --quick: its files, the matching degree's
     reflection below the plain hybrid's at L/dx = 2 at both pulse resolutions (measured
-    0.038 vs 0.066 at 4 spacings per ramp, 0.019 vs 0.038 at 8)."""
+    0.038 vs 0.066 at 4 spacings per ramp, 0.019 vs 0.038 at 8), and the two coupling
+    shares of each Hertz method."""
     summary = load_script("benchmarks", "coupling_accuracy").main(
         ["--quick", "--output", str(tmp_path)])
     for name in ("coupling_transmission", "coupling_hertz"):
@@ -160,3 +161,10 @@ def test_coupling_accuracy_quick(tmp_path):
     assert set(hertz) == {"matching", "matching, particles' stress", "plain hybrid",
                           "master-slave", "FE only (penalty contact)"}
     assert all(math.isfinite(m["t_c_error"]) for m in hertz.values())
+    # the virtual-particle couplings' pair passes run in the SPH stage and count in the
+    # second share only; the other methods make no virtual particles
+    for name, m in hertz.items():
+        if name.startswith(("matching", "plain hybrid")):
+            assert m["coupling_pair_share"] > m["coupling_share"] > 0.0, name
+        else:
+            assert m["coupling_pair_share"] == m["coupling_share"], name

@@ -97,29 +97,69 @@ def test_source_particles_get_exact_reaction():
     assert np.allclose(f_real, f_full[idx], rtol=1e-10, atol=1e-12 * np.abs(f_full).max())
 
 
-def test_a_redo_with_fewer_sources_equals_a_full_pass_with_them():
+@pytest.mark.parametrize("contact", [False, True], ids=["tied", "gated"])
+@pytest.mark.parametrize("subset", [False, True], ids=["searched", "filtered"])
+def test_a_redo_with_fewer_sources_equals_a_full_pass_with_them(contact, subset):
     """compute_forces(sources_only=True), the contact mode's second pass: the kept particle
-    terms plus the remaining sources' give the forces and reactions of a whole pass."""
+    terms plus the remaining sources' give the forces and reactions of a whole pass, when
+    it searches the remaining sources' pairs and when it filters the first pass's
+    (Sources.subset_of), tied and with the contact gate and the consistency factors."""
     setup = two_blocks_2d(n=8, gap_dx=0.0)
     ps = setup.particles
     ps.v[:, 1] = 0.3 * np.sin(300.0 * ps.x[:, 0])
     src = ps.body == 1
     arrays = [a[src] for a in (ps.x, ps.v, ps.m, ps.rho, ps.h, ps.c, ps.p, ps.S)]
-    keep = np.arange(int(src.sum())) % 3 != 0  # drop a third of the sources
+    options = {}
+    if contact:
+        # the gate keeps block 0's last column (as in the test below); normals along -x
+        n_src = int(src.sum())
+        face_x = ps.x[src, 0].min() - 0.6 * setup.info["dx"]
+        options = dict(face=np.tile([face_x, 0.0], (n_src, 1)),
+                       normal=np.tile([-1.0, 0.0], (n_src, 1)), consistent=True)
+    keep = np.flatnonzero(np.arange(int(src.sum())) % 3 != 0)  # drop a third of them
+
+    def kept_sources():
+        return Sources(*(a[keep] for a in arrays),
+                       **{k: v[keep] if k != "consistent" else v for k, v in options.items()})
+
     solver = type(setup.solver())(ps.select(~src), setup.table, alpha=1.0, beta=2.0)
     with pytest.raises(RuntimeError, match="sources_only"):
-        solver.compute_forces(sources=Sources(*arrays), sources_only=True)
-    solver.compute_forces(sources=Sources(*arrays))
-    redo = solver.compute_forces(sources=Sources(*(a[keep] for a in arrays)),
-                                 sources_only=True)
+        solver.compute_forces(sources=Sources(*arrays, **options), sources_only=True)
+    first = Sources(*arrays, **options)
+    solver.compute_forces(sources=first)
+    fewer = kept_sources()
+    if subset:
+        fewer.subset_of = (first, keep)
+    redo = solver.compute_forces(sources=fewer, sources_only=True)
     fresh = type(solver)(ps.select(~src), setup.table, alpha=1.0, beta=2.0)
-    whole = fresh.compute_forces(sources=Sources(*(a[keep] for a in arrays)))
+    whole = fresh.compute_forces(sources=kept_sources())
     scale = np.abs(fresh.acc).max()
+    assert np.abs(redo).max() > 0.0 and scale > 0.0
     assert np.abs(solver.acc - fresh.acc).max() <= 1e-12 * scale
     assert np.abs(redo - whole).max() <= 1e-12 * np.abs(whole).max()
     # and the reactions still balance the forces on the particles
     total = (solver.ps.m[:, None] * solver.acc).sum(axis=0) + redo.sum(axis=0)
     assert np.abs(total).max() <= 1e-12 * np.abs(redo).sum()
+
+
+def test_restrict_columns_equals_numpy():
+    """neighbours.restrict_columns: each row's entries whose column survives, renamed, in
+    their order, as a numpy filter of the pairs gives (rows without survivors empty)."""
+    from dolfinx_sph.sph.neighbours import restrict_columns
+
+    rng = np.random.default_rng(6)
+    counts = rng.integers(0, 6, 40)
+    offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    indices = rng.integers(0, 30, offsets[-1]).astype(np.int64)
+    new_index = np.full(30, -1, dtype=np.int64)
+    kept = rng.permutation(30)[:17]
+    new_index[kept] = np.arange(17)
+    off, ind = restrict_columns(offsets, indices, new_index)
+    rows = np.repeat(np.arange(40), counts)
+    survive = new_index[indices] >= 0
+    assert np.array_equal(ind, new_index[indices[survive]])
+    assert np.array_equal(np.diff(off), np.bincount(rows[survive], minlength=40))
+    assert 0 < len(ind) < len(indices)
 
 
 def test_contact_sources_act_only_once_the_particle_volume_reaches_the_face():

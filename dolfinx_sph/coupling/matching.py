@@ -562,6 +562,9 @@ class MatchingDegreeCoupling:
                           None if s.normal is None else s.normal[keep])
         self._sources = Sources(s.x[keep], s.v[keep], s.m[keep], s.rho[keep], s.h[keep],
                                 s.c[keep], s.p[keep], s.S[keep], **gate)
+        # (keep is increasing: blocks of whole cells in group order) the particles' second
+        # force pass then filters the first pass's pairs
+        self._sources.subset_of = (s, keep)
         return self._sources
 
     # -- force back to the mesh -----------------------------------------------------------

@@ -69,6 +69,13 @@ def solver_particles(particles):
     return getattr(particles, "solver", particles).ps
 
 
+def virtual_pair_time(particles):
+    """Seconds this rank's particles spent in their pair passes with the couplings'
+    virtual particles (``SPHSolver.source_time``, counted in Simulation.timings' "sph");
+    0 without particles."""
+    return 0.0 if particles is None else getattr(particles, "solver", particles).source_time
+
+
 def block_and_particles(*, size, n, ratio, speed, material, fe_speed=0.0, gap=0.5,
                         slide=0.0, comm=MPI.COMM_WORLD, distributed=None):
     """Square FE block [0, size]^2 (n x n quads; left face tag 1, right face tag 2) and a
@@ -148,7 +155,8 @@ def transmission_bar(ratio, *, side="fe", coupling="matching", dx=1.0e-3, speed=
     Returns:
         dict: reflected (max |sigma| in the reflection window / incident plateau),
         transmitted (transmitted plateau / incident plateau), incident (plateau, Pa),
-        expected (rho c v, Pa), wall time, steps, and the time histories.
+        expected (rho c v, Pa), wall time, steps, the time histories, timings
+        (Simulation.timings), coupling_time and virtual_pair_time (:func:`virtual_pair_time`).
     """
     if wave not in ("p", "s"):
         raise ValueError(f"transmission_bar: wave must be 'p' or 's', not {wave!r}")
@@ -303,7 +311,7 @@ def transmission_bar(ratio, *, side="fe", coupling="matching", dx=1.0e-3, speed=
             "transmitted": transmitted, "incident": plateau, "expected": -RHO * c * speed,
             "wall_time": wall_time, "steps": steps, "history": (t, inc0, tr),
             "dt": sim.dt0, "measure": measure, "timings": dict(sim.timings),
-            "coupling_time": sim.timings["coupling"],
+            "coupling_time": sim.timings["coupling"], "virtual_pair_time": virtual_pair_time(sph),
             "particles": 0 if sph is None else comm.allreduce(solver_particles(sph).n_owned),
             "cells": 0 if solid is None else comm.allreduce(solid.num_cells)}
 
@@ -510,6 +518,8 @@ def hertz_impact(method, n, *, speed=HERTZ_SPEED, radius=HERTZ_RADIUS, ratio=1.0
         methods), penetrations (most particles inside FE cells, or
         ball nodes behind the block face, at any step), wall_time (time loop, probes
         excluded), steps, timings (Simulation.timings: fe, sph, coupling seconds),
+        virtual_pair_time (the part of the sph seconds spent on the virtual particles'
+        pairs, :func:`virtual_pair_time`),
         particles, cells, dx (particle spacing or ball cell size, m) and the history (t,
         ball momentum).
 
@@ -594,5 +604,6 @@ def hertz_impact(method, n, *, speed=HERTZ_SPEED, radius=HERTZ_RADIUS, ratio=1.0
                                                  for c in couplings)) / kinetic0,
             "penetrations": int(inside.max()),
             "wall_time": wall, "steps": steps, "timings": dict(sim.timings),
+            "virtual_pair_time": virtual_pair_time(sph),
             "particles": 0 if sph is None else comm.allreduce(solver_particles(sph).n_owned),
             "cells": comm.allreduce(solid.num_cells), "dx": spacing, "history": (t, p)}

@@ -412,6 +412,28 @@ def _subset(x, h, keep, n):
     return x[keep], h[keep]
 
 
+@njit(cache=True)
+def restrict_columns(offsets, indices, new_index):
+    """The CSR list with each column c renamed new_index[c] and the entries of columns
+    with new_index < 0 dropped (rows and the order within them kept).
+
+    Returns:
+        (offsets, indices) of the restricted list.
+    """
+    n_rows = offsets.shape[0] - 1
+    out_offsets = np.zeros(n_rows + 1, dtype=np.int64)
+    out_indices = np.empty(indices.shape[0], dtype=np.int64)
+    count = 0
+    for i in range(n_rows):
+        for k in range(offsets[i], offsets[i + 1]):
+            c = new_index[indices[k]]
+            if c >= 0:
+                out_indices[count] = c
+                count += 1
+        out_offsets[i + 1] = count
+    return out_offsets, out_indices[:count].copy()
+
+
 def transpose_csr(offsets, indices, n_cols):
     """Transpose a CSR adjacency: for each column, the rows that list it (sorted)."""
     rows = np.repeat(np.arange(offsets.shape[0] - 1, dtype=np.int64), np.diff(offsets))

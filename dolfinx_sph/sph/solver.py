@@ -31,7 +31,7 @@ from .equations import (artificial_stress, density_sum, force_pass, gradient_sum
                         material_pass, stress_over_rho2, summation_density)
 from .kernels import SUPPORT, kernel_code, shape
 from .neighbours import (VerletList, cell_sort_order, cross_pairs, neighbour_pairs,
-                         transpose_csr)
+                         restrict_columns, transpose_csr)
 from .particles import FLAG_FIXED
 from .symmetry import Images, check_planes
 
@@ -127,6 +127,60 @@ def coulomb_coefficient(friction, *, allow_none=False):
     return value
 
 
+@njit(cache=True)
+def gate_pairs(off, ind, x, m, mat, params, face, normal, reach):
+    """The pairs (i, j) of a CSR list of particles (rows) with sources (columns) whose
+    particle's height (x_i - face_j) . normal_j is below ``reach`` times its reference
+    spacing (m_i / rho0_i)^(1/dim) (:meth:`SPHSolver.reference_spacing`; fixed, so that
+    a compressed particle in contact stays), in their order. One pass: numpy's gathers,
+    einsum and bincount took 0.2 ms a call on the Hertz contact."""
+    dim = normal.shape[1]
+    n_rows = off.shape[0] - 1
+    out_off = np.zeros(n_rows + 1, dtype=np.int64)
+    out_ind = np.empty(ind.shape[0], dtype=np.int64)
+    count = 0
+    for i in range(n_rows):
+        limit = reach * (m[i] / params[mat[i], P_RHO0]) ** (1.0 / dim)
+        for k in range(off[i], off[i + 1]):
+            j = ind[k]
+            height = 0.0
+            for d in range(dim):
+                height += (x[i, d] - face[j, d]) * normal[j, d]
+            if height < limit:
+                out_ind[count] = j
+                count += 1
+        out_off[i + 1] = count
+    return out_off, out_ind[:count].copy()
+
+
+@njit(cache=True)
+def consistency_factors(rows, off, ind, source_normal, g_real, g_src, lo, hi, scale):
+    """Sources.consistent's factors, scale[rows[r]] = -(g_real_r . n_r) / (g_src_r . n_r)
+    within [lo, hi], from the kernel-gradient sums of each particle with its particle
+    (g_real) and its source neighbours (g_src, pairs off, ind) and n_r the sum of its
+    sources' normals: along it the sources stand in for the body (across it, e.g. at a
+    free lateral face, the particles' own sums are short of neighbours as any free
+    surface is, which is not the sources' to mend). A particle whose sources pull along
+    the surface only (level with it) keeps its scale."""
+    dim = g_real.shape[1]
+    for r in range(rows.shape[0]):
+        i = rows[r]
+        real_n = 0.0
+        src_n = 0.0
+        src2 = 0.0
+        normal2 = 0.0
+        for d in range(dim):
+            n_d = 0.0
+            for k in range(off[i], off[i + 1]):
+                n_d += source_normal[ind[k], d]
+            real_n += g_real[r, d] * n_d
+            src_n += g_src[r, d] * n_d
+            src2 += g_src[r, d] * g_src[r, d]
+            normal2 += n_d * n_d
+        if abs(src_n) > 1e-6 * math.sqrt(src2 * normal2):
+            scale[i] = min(hi, max(lo, -real_n / src_n))
+
+
 def _row_sums(off, ind, values):
     """(rows, dim) the sum of values[ind] over each row of the CSR pairs (off, ind)."""
     rows = np.repeat(np.arange(len(off) - 1), np.diff(off))
@@ -196,6 +250,10 @@ class Sources:
         #: The Sources of the last force pass that these are the moved copy of (same
         #: sources, same order), or None: with it the pair work is exact.
         self.previous = None
+        #: (Sources, rows): these are those sources' rows (distinct), unchanged, or None.
+        #: A pass with them right after one with those (contact mode dropping the sources
+        #: that pull) filters that pass's pairs instead of searching again.
+        self.subset_of = None
         if normal is None and (face is not None or consistent or friction is not None):
             raise ValueError("Sources: face (contact), consistent and friction need the "
                              "normal of the surface behind each source: pass normal too")
@@ -351,6 +409,10 @@ class SPHSolver:
         self._scatter = None  # ScatterBuffers of the half passes
         self._dt_kick = 0.0
         self.timings = {"search": 0.0, "forces": 0.0, "kinematics": 0.0, "material": 0.0}
+        #: Seconds of the pair passes with Sources (a coupling's virtual particles: their
+        #: search, gate, consistency factors and force and material passes), a part of
+        #: ``timings["forces"]`` and ``timings["kinematics"]``.
+        self.source_time = 0.0
         self._check_overlap(allow_overlap)
         self.burn = burn
         if burn is not None:  # ghosts too: the first force pass reads their p
@@ -526,8 +588,10 @@ class SPHSolver:
         # when no source added to them (a rank without sources)
         self._particle_rates = ()
         if sources is not None and len(sources):
+            t1 = time.perf_counter()
             self._particle_rates = (self.acc.copy(), self._de.copy(), self._xsph.copy())
             reaction = self._source_forces(sources, use_R, eps, nexp, inv_wdp)
+            self.source_time += time.perf_counter() - t1
         self._x_old = ps.x.copy()
         self._v_old = ps.v.copy()
         self._old_valid = True
@@ -546,13 +610,28 @@ class SPHSolver:
             self.acc[:] = acc
             self._de[:] = de
             self._xsph[:] = xsph
+        pairs = self._kept_source_pairs(sources)
         self._force_sources = sources
         reaction = None
         if sources is not None and len(sources):
             use_R, eps, nexp = self._art_stress_options()
-            reaction = self._source_forces(sources, use_R, eps, nexp, self._inv_wdp())
+            reaction = self._source_forces(sources, use_R, eps, nexp, self._inv_wdp(),
+                                           pairs=pairs)
         self.timings["forces"] += time.perf_counter() - t0
+        self.source_time += time.perf_counter() - t0
         return reaction
+
+    def _kept_source_pairs(self, sources):
+        """The gated pairs of the last force pass restricted to ``sources`` when they are
+        a subset of its sources (``Sources.subset_of``), renumbered; else None (search)."""
+        kept = self._source_pairs
+        parent = getattr(sources, "subset_of", None)
+        if parent is None or kept is None or parent[0] is not kept.sources:
+            return None
+        source, rows = parent
+        new_index = np.full(len(source), -1, dtype=np.int64)
+        new_index[rows] = np.arange(len(rows))
+        return restrict_columns(kept.off, kept.ind, new_index)
 
     def _art_stress_options(self):
         if self.art_stress is None:
@@ -595,14 +674,19 @@ class SPHSolver:
             artificial_stress(dim, ns, eps, Ps, sources.rho, Rs)
         return Ps, Rs
 
-    def _source_forces(self, s, use_R, eps, nexp, inv_wdp):
+    def _source_forces(self, s, use_R, eps, nexp, inv_wdp, *, pairs=None):
+        """The owned particles' terms with the sources s and the sources' reactions;
+        pairs: their gated pairs (off, ind) when known (:meth:`_kept_source_pairs`)."""
         ps = self.ps
         dim = ps.dim
         no = ps.n_owned
         Ps, Rs = self._source_arrays(s, use_R, eps)
         # owned <- sources
-        off, ind = cross_pairs(ps.x[:no], ps.h[:no], s.x[:, :dim], s.h)
-        off, ind = self._contact_gate(off, ind, ps.x, s, True)
+        if pairs is None:
+            off, ind = cross_pairs(ps.x[:no], ps.h[:no], s.x[:, :dim], s.h)
+            off, ind = self._contact_gate(off, ind, ps.x, s)
+        else:
+            off, ind = pairs
         scale = self._source_scale(ps.x, off, ind, s, s.x[:, :dim])
         parts = self._source_parts(scale, use_R, Ps, Rs)
         acc_before = self.acc.copy() if s.friction is not None else None
@@ -717,17 +801,9 @@ class SPHSolver:
         gradient_sums(self.kernel, dim, rows, nb.offsets, nb.indices, x, ps.h, x, ps.m,
                       ps.rho, ps.h, g_real)
         gradient_sums(self.kernel, dim, rows, off, ind, x, ps.h, xs, s.m, s.rho, s.h, g_src)
-        # the mean normal of each particle's sources: along it the sources stand in for the
-        # body (across it, e.g. at a free lateral face, the particles' own sums are short
-        # of neighbours as any free surface is, which is not the sources' to mend)
-        normal = _row_sums(off, ind, s.normal)[rows]
-        real_n = np.einsum("rd,rd->r", g_real, normal)
-        src_n = np.einsum("rd,rd->r", g_src, normal)
         scale = np.ones(ps.n_owned)
-        # a particle whose sources pull along the surface only (level with it) keeps 1
-        some = np.abs(src_n) > 1e-6 * np.sqrt(np.einsum("rd,rd->r", g_src, g_src)
-                                              * np.einsum("rd,rd->r", normal, normal))
-        scale[rows[some]] = np.clip(-real_n[some] / src_n[some], *CONSISTENCY_BOUNDS)
+        consistency_factors(rows, off, ind, s.normal, g_real, g_src, *CONSISTENCY_BOUNDS,
+                            scale)
         return scale
 
     def _scaled_masses(self, scale):
@@ -738,27 +814,21 @@ class SPHSolver:
         m[: self.ps.n_owned] *= scale
         return m
 
-    def _contact_gate(self, off, ind, x, s, particle_rows):
-        """The pairs (off, ind) of cross_pairs that act: all of them, or with ``s.face``
-        those whose particle's volume reaches the surface its source lies behind.
+    def _contact_gate(self, off, ind, x, s):
+        """The pairs (off, ind) of cross_pairs (rows: the owned particles, columns: the
+        sources) that act: all of them, or with ``s.face`` those whose particle's volume
+        reaches the surface its source lies behind (:func:`gate_pairs`).
 
         Args:
-            off, ind: CSR pairs; rows are the owned particles when ``particle_rows``, else
-                the sources.
+            off, ind: CSR pairs.
             x: particle positions the pairs were found at.
             s: the Sources whose face, normal and reach gate them.
         """
         if s.face is None or len(ind) == 0:
             return off, ind
-        dim = self.ps.dim
-        rows = np.repeat(np.arange(len(off) - 1), np.diff(off))
-        i, j = (rows, ind) if particle_rows else (ind, rows)
-        height = np.einsum("pd,pd->p", x[i, :dim] - s.face[j], s.normal[j])
-        # at the reference density: fixed, so that a compressed particle in contact stays
-        keep = height < s.reach * self.reference_spacing(i)
-        gated = np.zeros_like(off)
-        gated[1:] = np.cumsum(np.bincount(rows[keep], minlength=len(off) - 1))
-        return gated, np.ascontiguousarray(ind[keep])
+        ps = self.ps
+        return gate_pairs(off, ind, x, ps.m, ps.mat, self.table.params, s.face, s.normal,
+                          s.reach)
 
     def reference_spacing(self, particles):
         """(m / rho0)^(1/dim) of the given particles: their spacing at their material's
@@ -879,7 +949,7 @@ class SPHSolver:
             # the gate of the force pass (its positions and surface) when paired with it
             gate = old if xs is not s.x else s
             off, ind = cross_pairs(x_p[:no], ps.h[:no], xs[:, :dim], s.h)
-            off, ind = self._contact_gate(off, ind, x_p, gate, True)
+            off, ind = self._contact_gate(off, ind, x_p, gate)
             scale = self._source_scale(x_p, off, ind, s, xs[:, :dim])
             off_t = ind_t = None
         self._source_pairs = None
@@ -975,7 +1045,9 @@ class SPHSolver:
         if self.symmetry:
             self._image_material_pass(inv_wdp)
         if sources is not None and len(sources):
+            t1 = time.perf_counter()
             self._source_material_pass(sources, inv_wdp)
+            self.source_time += time.perf_counter() - t1
         self._old_valid = False
         self._x_old = None
         self.timings["kinematics"] += time.perf_counter() - t0
