@@ -156,12 +156,12 @@ def gate_pairs(off, ind, x, m, mat, params, face, normal, reach):
 @njit(cache=True)
 def consistency_factors(rows, off, ind, source_normal, g_real, g_src, lo, hi, scale):
     """Sources.consistent's factors, scale[rows[r]] = -(g_real_r . n_r) / (g_src_r . n_r)
-    within [lo, hi], from the kernel-gradient sums of each particle with its particle
-    (g_real) and its source neighbours (g_src, pairs off, ind) and n_r the sum of its
-    sources' normals: along it the sources stand in for the body (across it, e.g. at a
-    free lateral face, the particles' own sums are short of neighbours as any free
-    surface is, which is not the sources' to mend). A particle whose sources pull along
-    the surface only (level with it) keeps its scale."""
+    within [lo, hi], from the kernel-gradient sums of each particle over its particle
+    neighbours (g_real) and over its source neighbours (g_src; pairs off, ind), with n_r
+    the sum of its sources' normals: along it the sources stand in for the body (across
+    it, e.g. at a free lateral face, the particles' own sums are short of neighbours as
+    any free surface is, which is not the sources' to mend). A particle whose sources
+    pull along the surface only (level with it) keeps its scale."""
     dim = g_real.shape[1]
     for r in range(rows.shape[0]):
         i = rows[r]
