@@ -5,6 +5,7 @@ import math
 import numpy as np
 from numba import njit
 
+from dolfinx_sph.fe.kernels import determinant
 from dolfinx_sph.sph.kernels import kernel_value
 
 # Edges of a facet whose longest one is the facet size L_n, as local vertex pairs:
@@ -95,8 +96,9 @@ def facet_reach_sums(offsets, points, h, x, spacing, centre, radius, normal, con
     of their h, how many touch the facet). A point touches when it is less than
     ``contact_reach`` spacing[k] (its spacing, one per listed point) in front of the facet's
     plane and less than the facet's radius + spacing[k] / 2 from its centre along the
-    plane; an empty spacing skips the touch count (tied mode). One pass: the bincounts,
-    gathers and norms it replaces took 0.3 ms a step on the Hertz contact's 324 facets.
+    plane; an empty spacing skips the touch count (tied mode). One pass instead of
+    bincounts, gathers and norms: facet_degrees took 0.56 -> 0.41 ms a step on the Hertz
+    contact's 324 facets.
     """
     dim = x.shape[1]
     touch = spacing.shape[0] > 0
@@ -220,10 +222,11 @@ def reached_cells(x, cells, candidates, centre, radius, depth, facet_eps, cell_e
 
 
 @njit(inline="always")
-def _jacobian_determinant(xc, dN, s, nv, dim):
+def _jacobian_determinant(xc, dN, s, nv, dim, J):
     """det J of the map x = sum_a x_a N_a at sub-cell s, with the cell's nodes gathered in
-    xc (zero past dim). Scalar entries: a 3 x 3 array's entries went through memory at
-    every addition and took three quarters of virtual_kinematics' time."""
+    xc (zero past dim); J is (3, 3) scratch. The sums run in scalars and J is written once:
+    summed in the array, its entries went through memory at every addition and took
+    three quarters of virtual_kinematics' time."""
     j00 = j01 = j02 = j10 = j11 = j12 = j20 = j21 = j22 = 0.0
     for a in range(nv):
         g0 = dN[s, a, 0]
@@ -239,10 +242,10 @@ def _jacobian_determinant(xc, dN, s, nv, dim):
         j20 += x2 * g0
         j21 += x2 * g1
         j22 += x2 * g2
-    if dim == 2:
-        return j00 * j11 - j01 * j10
-    return (j00 * (j11 * j22 - j12 * j21) - j01 * (j10 * j22 - j12 * j20)
-            + j02 * (j10 * j21 - j11 * j20))
+    J[0, 0], J[0, 1], J[0, 2] = j00, j01, j02
+    J[1, 0], J[1, 1], J[1, 2] = j10, j11, j12
+    J[2, 0], J[2, 1], J[2, 2] = j20, j21, j22
+    return determinant(J, dim)
 
 
 @njit(cache=True)
@@ -256,6 +259,7 @@ def virtual_kinematics(x, v, cells, selected, N, dN, simplex, out_x, out_v, weig
     with_weight = weight.shape[0] > 0
     xc = np.zeros((nv, 3))
     vc = np.zeros((nv, 3))
+    J = np.zeros((3, 3))
     for k in range(selected.shape[0]):
         c = selected[k]
         for a in range(nv):
@@ -274,7 +278,7 @@ def virtual_kinematics(x, v, cells, selected, N, dN, simplex, out_x, out_v, weig
                 out_x[i, d] = px
                 out_v[i, d] = pv
             if with_weight:
-                weight[i] = 1.0 if simplex else abs(_jacobian_determinant(xc, dN, s, nv, dim))
+                weight[i] = 1.0 if simplex else abs(_jacobian_determinant(xc, dN, s, nv, dim, J))
                 total += weight[i]
         if with_weight:
             for s in range(ns):

@@ -731,15 +731,16 @@ def _pulled_out(x, force, coupling):
     # the rows of each cell's virtual particles: the groups are blocks of whole cells
     blocks = np.concatenate([start + N.shape[0] * np.arange(len(selected))
                              for selected, N, _, start in coupling._groups] + [[len(x)]])
-    n_cells = len(blocks) - 1
-    net, where = np.empty((n_cells, force.shape[1])), np.empty((n_cells, x.shape[1]))
+    per_cell = np.diff(blocks)
+    net = np.empty((len(per_cell), force.shape[1]))
+    where = np.empty((len(per_cell), x.shape[1]))
     kernels.block_sums(blocks, np.ascontiguousarray(force), net)
     kernels.block_sums(blocks, np.ascontiguousarray(x), where)
-    where /= np.diff(blocks)[:, None]
-    nearest = np.empty(len(net), dtype=np.int64)
+    where /= per_cell[:, None]
+    nearest = np.empty(len(per_cell), dtype=np.int64)
     kernels.nearest_centre(where, centre, float(size.max()), nearest)
     pulled = np.einsum("cd,cd->c", net, normal[nearest]) > 0.0
-    return np.repeat(pulled, np.diff(blocks))
+    return np.repeat(pulled, per_cell)
 
 
 def _take_mean(sources, sums, density, stress, q, blend):
