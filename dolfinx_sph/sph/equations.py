@@ -48,8 +48,8 @@ from .kernels import SUPPORT, dshape_over_q, kernel_norm, shape
 _SUPPORT2 = SUPPORT * SUPPORT
 #: Regularisation of mu_ij in the artificial viscosity: r^2 + ETA_AV h^2 (Monaghan 1992).
 ETA_AV = 0.01
-#: Floor of r^2 in 1/r^2 (coincident particles: the spline's 1/q is unused below q = 1).
-_TINY_R2 = 1e-300
+#: Floor of (r / h_ij)^2 in 1/r^2 (coincident particles: the spline's 1/q serves q >= 1).
+_Q_FLOOR2 = 1e-4
 
 
 @njit(cache=True)
@@ -148,34 +148,45 @@ def artificial_stress(dim, n, epsilon, P, rho, out):
 
 
 @njit(inline="always")
-def _pair_kernel(kind, dim, norm, r2, hij):
-    """q = r/h_ij and F (grad_i W_ij = F (x_i - x_j)) of a pair, from r^2.
+def _pair_terms(kind, dim, norm, r2, hij, viscous, alpha, beta, vr, cbar, rhom):
+    """q = r/h_ij, F (grad_i W_ij = F (x_i - x_j)) and Monaghan's Pi_ij of a pair.
 
-    The reciprocals of h_ij and r^2 are formed beside the square root, not after it,
-    which shortens a pair's chain of dependent operations (the force pass of a
-    1e5-particle block took 4 % less than with q = sqrt(r^2) / h_ij and the spline's
-    1 / max(q, 1) after it; benchmarks/sph_step.py).
+    Pi_ij = (-alpha cbar mu + beta mu^2) / rhom with mu = h_ij min(vr, 0) / (r^2 + ETA_AV
+    h_ij^2) (zero for separating pairs, branch-free: approach and separation alternate at
+    random along a list); 0 unless ``viscous``. vr = v_ij . x_ij, cbar and rhom the pair's
+    mean sound speed and density.
+
+    1/h_ij, 1/r^2 and the viscosity's quotient come from one reciprocal of their product
+    (divisions and the square root share the divider: the passes of a 1e5-particle block
+    took 2-5 % less than with a division each, benchmarks/sph_step.py). 1/r^2 only serves
+    the spline's 1/q where q >= 1, so r^2 is floored at _Q_FLOOR2 h_ij^2 in it (coincident
+    particles).
     """
-    inv_h = 1.0 / hij
-    inv_r2 = 1.0 / max(r2, _TINY_R2)
     r = math.sqrt(r2)
+    r2c = max(r2, _Q_FLOOR2 * hij * hij)
+    den = r2 + ETA_AV * hij * hij
+    dd = den * den * rhom if viscous else 1.0
+    inv = 1.0 / (hij * r2c * dd)
+    inv_h = inv * r2c * dd
     q = r * inv_h
     inv_hd = inv_h * inv_h * inv_h
     for _ in range(dim - 1):
         inv_hd *= inv_h
     # 1/q = h r / r^2, used only where q >= 1
-    return q, norm * inv_hd * dshape_over_q(kind, dim, q, hij * r * inv_r2)
+    F = norm * inv_hd * dshape_over_q(kind, dim, q, hij * r * (inv * hij * dd))
+    visc = 0.0
+    if viscous:
+        approach = hij * min(vr, 0.0)
+        # mu (-alpha cbar + beta mu) / rhom over the common denominator den^2 rhom
+        visc = approach * (beta * approach - alpha * cbar * den) * (inv * hij * r2c)
+    return q, F, visc
 
 
 @njit(inline="always")
-def _viscosity(alpha, beta, vr, r2, hij, ci, cj, rhoi, rhoj):
-    """Monaghan's Pi_ij for a pair with v_ij . x_ij = vr (0 for separating pairs).
-
-    Branch-free (mu = 0 when separating): approach and separation alternate at random
-    along a neighbour list, and a mispredicted branch costs more than the arithmetic.
-    """
-    mu = hij * min(vr, 0.0) / (r2 + ETA_AV * hij * hij)
-    return (-alpha * 0.5 * (ci + cj) * mu + beta * mu * mu) / (0.5 * (rhoi + rhoj))
+def _pair_kernel(kind, dim, norm, r2, hij):
+    """q = r/h_ij and F (grad_i W_ij = F (x_i - x_j)) of a pair, from r^2."""
+    q, F, _ = _pair_terms(kind, dim, norm, r2, hij, False, 0.0, 0.0, 0.0, 0.0, 1.0)
+    return q, F
 
 
 @njit(inline="always")
@@ -285,7 +296,7 @@ def specialised(kind, dim):
             x2 = 0.0
             heat = 0.0
             for k in range(offsets[i], offsets[i + 1]):
-                j = indices[k]
+                j = np.uint64(indices[np.uint64(k)])  # unsigned: no wrap-around test
                 d0 = xq[i, 0] - xn[j, 0]
                 d1 = xq[i, 1] - xn[j, 1] if dim >= 2 else 0.0
                 d2 = xq[i, 2] - xn[j, 2] if dim == 3 else 0.0
@@ -293,7 +304,12 @@ def specialised(kind, dim):
                 hij = 0.5 * (hq[i] + hn[j])
                 if r2 >= _SUPPORT2 * hij * hij:  # the skin's pairs, outside the support
                     continue
-                q, F = _pair_kernel(kind, dim, norm, r2, hij)
+                vd0 = vq[i, 0] - vn[j, 0]
+                vd1 = vq[i, 1] - vn[j, 1] if dim >= 2 else 0.0
+                vd2 = vq[i, 2] - vn[j, 2] if dim == 3 else 0.0
+                q, F, visc = _pair_terms(kind, dim, norm, r2, hij, use_av, alpha, beta,
+                                         vd0 * d0 + vd1 * d1 + vd2 * d2,
+                                         0.5 * (cq[i] + cn[j]), 0.5 * (rhoq[i] + rhon[j]))
                 mj = mn[j]
                 mF = mj * F
                 sp0 += mF * d0
@@ -311,12 +327,7 @@ def specialised(kind, dim):
                     sr0 += mFf * d0
                     sr1 += mFf * d1
                     sr2 += mFf * d2
-                vd0 = vq[i, 0] - vn[j, 0]
-                vd1 = vq[i, 1] - vn[j, 1] if dim >= 2 else 0.0
-                vd2 = vq[i, 2] - vn[j, 2] if dim == 3 else 0.0
                 if use_av:
-                    visc = _viscosity(alpha, beta, vd0 * d0 + vd1 * d1 + vd2 * d2, r2, hij,
-                                      cq[i], cn[j], rhoq[i], rhon[j])
                     t0 -= visc * d0
                     t1 -= visc * d1
                     t2 -= visc * d2
@@ -408,6 +419,7 @@ def specialised(kind, dim):
         """
         norm = kernel_norm(kind, dim)
         use_av = alpha > 0.0 or beta > 0.0
+        viscous_work = use_av and do_work
         for i in prange(nq):
             # T = sum_j m_j F (vbar_j - vbar_i) (x) x_ij, U the same weighted by f^n,
             # G = sum_j (m_j/rho_j) F (v_j - v_i) (x) x_ij
@@ -417,7 +429,7 @@ def specialised(kind, dim):
             wv = 0.0
             dr = 0.0
             for k in range(offsets[i], offsets[i + 1]):
-                j = indices[k]
+                j = np.uint64(indices[np.uint64(k)])  # unsigned: no wrap-around test
                 d0 = xq[i, 0] - xn[j, 0]
                 d1 = xq[i, 1] - xn[j, 1] if dim >= 2 else 0.0
                 d2 = xq[i, 2] - xn[j, 2] if dim == 3 else 0.0
@@ -425,7 +437,13 @@ def specialised(kind, dim):
                 hij = 0.5 * (hq[i] + hn[j])
                 if r2 >= _SUPPORT2 * hij * hij:
                     continue
-                q, F = _pair_kernel(kind, dim, norm, r2, hij)
+                o0 = voq[i, 0] - von[j, 0]
+                o1 = voq[i, 1] - von[j, 1] if dim >= 2 else 0.0
+                o2 = voq[i, 2] - von[j, 2] if dim == 3 else 0.0
+                # the viscosity with the force pass's velocities (its work)
+                q, F, visc = _pair_terms(kind, dim, norm, r2, hij, viscous_work, alpha, beta,
+                                         o0 * d0 + o1 * d1 + o2 * d2, 0.5 * (cq[i] + cn[j]),
+                                         0.5 * (rhoq[i] + rhon[j]))
                 mF = mn[j] * F
                 u0 = vn[j, 0] - vq[i, 0]
                 u1 = vn[j, 1] - vq[i, 1] if dim >= 2 else 0.0
@@ -443,9 +461,6 @@ def specialised(kind, dim):
                     g21 += vF * u2 * d1
                     g22 += vF * u2 * d2
                 if do_work:
-                    o0 = voq[i, 0] - von[j, 0]
-                    o1 = voq[i, 1] - von[j, 1] if dim >= 2 else 0.0
-                    o2 = voq[i, 2] - von[j, 2] if dim == 3 else 0.0
                     # vbar_j - vbar_i
                     w0 = 0.5 * (u0 - o0)
                     w1 = 0.5 * (u1 - o1)
@@ -471,8 +486,6 @@ def specialised(kind, dim):
                         U21 += fn * w2 * d1
                         U22 += fn * w2 * d2
                     if use_av:
-                        visc = _viscosity(alpha, beta, o0 * d0 + o1 * d1 + o2 * d2, r2, hij,
-                                          cq[i], cn[j], rhoq[i], rhon[j])
                         wv -= 0.5 * visc * mF * (w0 * d0 + w1 * d1 + w2 * d2)
             if not accumulate:
                 drho[i] = 0.0

@@ -26,8 +26,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from .equations import (_SUPPORT2, _matvec, _pair_kernel, _stress_factor, _sym_matvec,
-                        _upper, _viscosity)
+from .equations import _SUPPORT2, _matvec, _pair_terms, _stress_factor, _sym_matvec, _upper
 from .kernels import kernel_norm, shape
 
 
@@ -195,7 +194,9 @@ def specialised(kind, dim):
                 s2 = 0.0
                 found = offsets[i]
                 for k in range(offsets[i], offsets[i + 1]):
-                    j = indices[k]
+                    # unsigned: numba then drops the negative-index wrap-around test of
+                    # every access (the force pass of a 1e5-particle block took about 6 % less)
+                    j = np.uint64(indices[np.uint64(k)])
                     d0 = xi0 - x[j, 0]
                     d1 = xi1 - x[j, 1] if dim >= 2 else 0.0
                     d2 = xi2 - x[j, 2] if dim == 3 else 0.0
@@ -203,7 +204,12 @@ def specialised(kind, dim):
                     hij = 0.5 * (hi + h[j])
                     if r2 >= _SUPPORT2 * hij * hij:  # the skin's pairs
                         continue
-                    q, F = _pair_kernel(kind, dim, norm, r2, hij)
+                    vd0 = vi0 - v[j, 0]
+                    vd1 = vi1 - v[j, 1] if dim >= 2 else 0.0
+                    vd2 = vi2 - v[j, 2] if dim == 3 else 0.0
+                    q, F, visc = _pair_terms(kind, dim, norm, r2, hij, use_av, alpha, beta,
+                                             vd0 * d0 + vd1 * d1 + vd2 * d2,
+                                             0.5 * (ci + c[j]), 0.5 * (rhoi + rho[j]))
                     slot = found
                     pair_j[slot] = j
                     pair_F[slot] = F
@@ -219,12 +225,7 @@ def specialised(kind, dim):
                         t0 += fn * (u0 + w0)
                         t1 += fn * (u1 + w1)
                         t2 += fn * (u2 + w2)
-                    vd0 = vi0 - v[j, 0]
-                    vd1 = vi1 - v[j, 1] if dim >= 2 else 0.0
-                    vd2 = vi2 - v[j, 2] if dim == 3 else 0.0
                     if use_av:
-                        visc = _viscosity(alpha, beta, vd0 * d0 + vd1 * d1 + vd2 * d2, r2,
-                                          hij, ci, c[j], rhoi, rho[j])
                         pair_Pi[slot] = visc
                         t0 -= visc * d0
                         t1 -= visc * d1
@@ -295,16 +296,16 @@ def specialised(kind, dim):
     # contract: the products and sums fuse into FMAs (no reassociation); this pass only
     # feeds rates and the pair work, not the momentum of the force pass
     @njit(parallel=True, cache=True, fastmath={"contract"})
-    def material_pass(nq, offsets, indices, bounds, x, v, vo, m, rho, h, c, P, R, p,
+    def material_pass(nq, offsets, indices, bounds, x, v, vo, m, rho, vol, h, c, P, R, p,
                       do_work, full_L, alpha, beta, use_R, n_exp, inv_wdp,
                       work, work_dev, L, drho, volume_rate, s_buf, g_buf, w_buf,
                       pair_j, pair_F, pair_Pi, pair_count):
         """Pair work and kinematic rates of the owned particles over a half list.
 
         As :func:`.equations.material_pass` over a particle set and itself (x, vo: the
-        force pass's positions and velocities, v: after the kick), overwriting work,
-        work_dev, L (the dim x dim block, if full_L) and drho. s_buf, g_buf, w_buf: a
-        :class:`ScatterBuffers`' scalars, grad and work rows.
+        force pass's positions and velocities, v: after the kick; vol = m / rho),
+        overwriting work, work_dev, L (the dim x dim block, if full_L) and drho. s_buf,
+        g_buf, w_buf: a :class:`ScatterBuffers`' scalars, grad and work rows.
 
         The stress work of particle i, sum_j m_j F_ij (vbar_j - vbar_i) . P_i x_ij, is
         P_i : M_i with M_i = sum_j m_j F_ij (vbar_j - vbar_i) (x) x_ij, summed per pair
@@ -315,6 +316,7 @@ def specialised(kind, dim):
         """
         norm = kernel_norm(kind, dim)
         use_av = alpha > 0.0 or beta > 0.0
+        viscous_work = use_av and do_work
         recorded = pair_count.shape[0] > 0
         n_chunks = bounds.shape[0] - 1
         n_total = x.shape[0]
@@ -332,7 +334,7 @@ def specialised(kind, dim):
             for i in range(bounds[t], bounds[t + 1]):
                 mi = m[i]
                 rhoi = rho[i]
-                vol_i = mi / rhoi
+                vol_i = vol[i]
                 xi0 = x[i, 0]
                 xi1 = x[i, 1] if dim >= 2 else 0.0
                 xi2 = x[i, 2] if dim == 3 else 0.0
@@ -352,21 +354,30 @@ def specialised(kind, dim):
                 m00 = m11 = m22 = m01 = m02 = m12 = 0.0
                 stop = offsets[i] + pair_count[i] if recorded else offsets[i + 1]
                 for k in range(offsets[i], stop):
-                    j = pair_j[k] if recorded else indices[k]
+                    ku = np.uint64(k)  # unsigned indices: as in force_pass
+                    j = np.uint64(pair_j[ku] if recorded else indices[ku])
                     d0 = xi0 - x[j, 0]
                     d1 = xi1 - x[j, 1] if dim >= 2 else 0.0
                     d2 = xi2 - x[j, 2] if dim == 3 else 0.0
                     r2 = d0 * d0 + d1 * d1 + d2 * d2
                     hij = 0.5 * (hi + h[j])
+                    # the force pass's relative velocity (the pair work's other half)
+                    o0 = voi0 - vo[j, 0] if do_work else 0.0
+                    o1 = voi1 - vo[j, 1] if do_work and dim >= 2 else 0.0
+                    o2 = voi2 - vo[j, 2] if do_work and dim == 3 else 0.0
                     if recorded:
-                        F = pair_F[k]
+                        F = pair_F[ku]
                         q = math.sqrt(r2) / hij if use_R else 0.0
+                        visc = pair_Pi[ku] if viscous_work else 0.0
                     else:
                         if r2 >= _SUPPORT2 * hij * hij:
                             continue
-                        q, F = _pair_kernel(kind, dim, norm, r2, hij)
+                        # the viscosity of the force pass's velocities (for its work)
+                        q, F, visc = _pair_terms(kind, dim, norm, r2, hij, viscous_work,
+                                                 alpha, beta, o0 * d0 + o1 * d1 + o2 * d2,
+                                                 0.5 * (ci + c[j]), 0.5 * (rhoi + rho[j]))
                     mj = m[j]
-                    vol_j = mj / rho[j]
+                    vol_j = vol[j]
                     u0 = v[j, 0] - vi0
                     u1 = v[j, 1] - vi1 if dim >= 2 else 0.0
                     u2 = v[j, 2] - vi2 if dim == 3 else 0.0
@@ -411,9 +422,6 @@ def specialised(kind, dim):
                             g_buf[t, j, 2, 2] += vol_i * e22
                     if do_work:
                         # vbar_j - vbar_i: with x_ij, j's term too
-                        o0 = voi0 - vo[j, 0]
-                        o1 = voi1 - vo[j, 1] if dim >= 2 else 0.0
-                        o2 = voi2 - vo[j, 2] if dim == 3 else 0.0
                         w0 = 0.5 * (u0 - o0)
                         w1 = 0.5 * (u1 - o1)
                         w2 = 0.5 * (u2 - o2)
@@ -452,9 +460,6 @@ def specialised(kind, dim):
                                 wpi += fn * (w0 * a0 + w1 * a1 + w2 * a2)
                                 wpj += fn * (w0 * b0 + w1 * b1 + w2 * b2)
                             if use_av:
-                                visc = pair_Pi[k] if recorded else _viscosity(
-                                    alpha, beta, o0 * d0 + o1 * d1 + o2 * d2, r2, hij, ci,
-                                    c[j], rhoi, rho[j])
                                 wpi -= 0.5 * visc * wx
                                 wpj -= 0.5 * visc * wx
                             wk += mFj * wpi
@@ -554,8 +559,9 @@ def material_pass(kind, dim, nq, offsets, indices, x, v, vo, m, rho, h, c, P, R,
             half list and positions, or None to evaluate the list.
     """
     bounds = chunk_bounds(offsets, buffers.key[0])
+    # the volumes once per particle, not a division per pair
     specialised(kind, dim)[1](
-        nq, offsets, indices, bounds, x, v, vo, m, rho, h, c, P, R, p, do_work, full_L,
-        alpha, beta, use_R, n_exp, inv_wdp, work, work_dev, L, drho, volume_rate,
+        nq, offsets, indices, bounds, x, v, vo, m, rho, m / rho, h, c, P, R, p, do_work,
+        full_L, alpha, beta, use_R, n_exp, inv_wdp, work, work_dev, L, drho, volume_rate,
         buffers.scalars, buffers.grad, buffers.work,
         *(_NO_RECORD if record is None else record.arrays()))
