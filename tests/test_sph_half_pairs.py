@@ -31,6 +31,16 @@ def _cloud(dim, seed=3):
         R=0.1 * (sym + sym.transpose(0, 2, 1)) ** 2)
 
 
+def _listed_cloud(dim, seed=3):
+    """The cloud's fields (x, v, vo, m, rho, h, c, e, p, P, R), its number of query
+    particles (the rest are ghosts) and their gather list with a skin."""
+    s = _cloud(dim, seed)
+    fields = tuple(s[k] for k in ("x", "v", "vo", "m", "rho", "h", "c", "e", "p", "P", "R"))
+    nq = s["x"].shape[0] - GHOSTS
+    off, ind = neighbour_pairs(s["x"], s["h"], n_query=nq, skin=0.3 * s["h"].max())
+    return fields, nq, off, ind
+
+
 def _relative(a, b):
     return float(np.abs(a - b).max() / np.abs(a).max())
 
@@ -63,13 +73,8 @@ def test_half_passes_equal_the_gather_passes(dim, threads):
 
 
 def _compare(dim):
-    s = _cloud(dim)
-    x, v, vo, m, rho, h, c, e, p, P, R = (s[k] for k in
-                                          ("x", "v", "vo", "m", "rho", "h", "c", "e", "p",
-                                           "P", "R"))
+    (x, v, vo, m, rho, h, c, e, p, P, R), nq, off, ind = _listed_cloud(dim)
     n = x.shape[0]
-    nq = n - GHOSTS
-    off, ind = neighbour_pairs(x, h, n_query=nq, skin=0.3 * h.max())
     hoff, hind = half_pairs.upper_pairs(off, ind, nq)
     options = (1.0, 2.0, True, 4, 1.3, 0.3, 0.5)  # alpha, beta, R, n, 1/w(dp), xsph, alpha_u
     gather = [np.zeros((nq, dim)), np.zeros(nq), np.zeros((nq, dim))]
@@ -94,3 +99,59 @@ def _compare(dim):
                                      volume_rate, buffers=buffers, record=rec)
             for a, b in zip(ref, out):  # work, deviatoric work, L, drho
                 assert _relative(a, b) < ROUND_OFF
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_scaled_gather_passes_scale_the_stress_terms_only(dim):
+    """query_scale / neighbour_scale (the source pairs' consistency factors) equal a pass of
+    the stress terms scaled (query sums, or the neighbours' masses) plus a pass of the
+    viscosity and XSPH unscaled: the two-pass form the factors replaced."""
+    (x, v, vo, m, rho, h, c, e, p, P, R), nq, off, ind = _listed_cloud(dim, seed=5)
+    n = x.shape[0]
+    rng = np.random.default_rng(1)
+    factor = 0.75 + 0.5 * rng.random(n)
+    zero_P, zero_R = np.zeros_like(P), np.zeros_like(R)
+
+    def forces(P_, R_, mn, alpha, beta, use_R, xsph, **scales):
+        out = [np.zeros((nq, dim)), np.zeros(nq), np.zeros((nq, dim))]
+        equations.force_pass(0, dim, nq, off, ind, x, vo, m, rho, h, c, P_, R_, e, p,
+                             x, vo, mn, rho, h, c, P_, R_, e, p, alpha, beta, use_R, 4, 1.3,
+                             xsph, 0.0, *out, False, False, **scales)
+        return out
+
+    def rates(P_, R_, p_, mn, alpha, beta, use_R, **scales):
+        out = [np.zeros(nq), np.zeros(nq), np.zeros((nq, 3, 3)), np.zeros(nq)]
+        equations.material_pass(0, dim, nq, off, ind, x, v, h, vo, rho, c, P_, R_, p_,
+                                x, v, mn, rho, h, vo, c, True, True, alpha, beta, use_R, 4,
+                                1.3, *out, False, False, **scales)
+        return out
+
+    # query factors: the stress part's sums times the factor, the viscous part unscaled
+    stress = forces(P, R, m, 0.0, 0.0, True, 0.0)
+    viscous = forces(zero_P, zero_R, m, 1.0, 2.0, False, 0.3)
+    fused = forces(P, R, m, 1.0, 2.0, True, 0.3, query_scale=factor[:nq])
+    assert _relative(factor[:nq, None] * stress[0] + viscous[0], fused[0]) < ROUND_OFF
+    assert _relative(viscous[2], fused[2]) < ROUND_OFF  # XSPH
+    stress = rates(P, R, p, m, 0.0, 0.0, True)
+    viscous = rates(zero_P, zero_R, np.zeros_like(p), m, 1.0, 2.0, False)
+    fused = rates(P, R, p, m, 1.0, 2.0, True, query_scale=factor[:nq])
+    scaled = factor[:nq]
+    assert _relative(scaled * stress[0] + viscous[0], fused[0]) < ROUND_OFF  # work
+    assert _relative(scaled * stress[1], fused[1]) < ROUND_OFF  # deviatoric work
+    assert _relative(scaled[:, None, None] * stress[2], fused[2]) < ROUND_OFF  # L
+    assert _relative(scaled * stress[3], fused[3]) < ROUND_OFF  # drho
+    # neighbour factors: the stress part with the neighbours' masses scaled
+    stress = forces(P, R, factor * m, 0.0, 0.0, True, 0.0)
+    viscous = forces(zero_P, zero_R, m, 1.0, 2.0, False, 0.3)
+    fused = forces(P, R, m, 1.0, 2.0, True, 0.3, neighbour_scale=factor)
+    assert _relative(stress[0] + viscous[0], fused[0]) < ROUND_OFF
+    stress = rates(P, R, p, factor * m, 0.0, 0.0, True)
+    viscous = rates(zero_P, zero_R, np.zeros_like(p), m, 1.0, 2.0, False)
+    fused = rates(P, R, p, m, 1.0, 2.0, True, neighbour_scale=factor)
+    assert _relative(stress[0] + viscous[0], fused[0]) < ROUND_OFF
+    for a, b in zip(stress[1:], fused[1:]):
+        assert _relative(a, b) < ROUND_OFF
+    # and without factors the pass is the unscaled one
+    plain = forces(P, R, m, 1.0, 2.0, True, 0.3)
+    assert _relative(plain[0], forces(P, R, m, 1.0, 2.0, True, 0.3,
+                                      query_scale=np.ones(nq))[0]) < ROUND_OFF

@@ -250,7 +250,7 @@ def specialised(kind, dim):
                    xq, vq, mq, rhoq, hq, cq, Pq, Rq, eq, pq,
                    xn, vn, mn, rhon, hn, cn, Pn, Rn, en, pn,
                    alpha, beta, use_R, n_exp, inv_wdp, xsph_eps, alpha_u,
-                   acc, de, xsph, accumulate, as_force):
+                   acc, de, xsph, accumulate, as_force, query_scale, neighbour_scale):
         """Momentum, conductivity and XSPH sums of the first nq query particles.
 
         The query particle's own P_i and R_i are applied once to the sums of
@@ -275,15 +275,25 @@ def specialised(kind, dim):
             xsph: (nq, dim) out: XSPH velocity correction (if xsph_eps > 0).
             accumulate: add to the outputs instead of overwriting them.
             as_force: multiply the accelerations by the query mass (force).
+            query_scale, neighbour_scale: factors on the stress terms (P, R) of each query
+                particle's sum and on each neighbour's mass in them (empty: 1); the
+                viscosity, conduction and XSPH are not scaled (SPHSolver's consistency
+                factors on the source pairs).
         """
         norm = kernel_norm(kind, dim)
         use_av = alpha > 0.0 or beta > 0.0
         use_xsph = xsph_eps > 0.0
         use_cond = alpha_u > 0.0
+        scale_query = query_scale.shape[0] > 0
+        scale_neighbour = neighbour_scale.shape[0] > 0
         for i in prange(nq):
+            # the stress terms, and the viscosity's apart when they are scaled
             a0 = 0.0
             a1 = 0.0
             a2 = 0.0
+            v0 = 0.0
+            v1 = 0.0
+            v2 = 0.0
             # sum_j m_j F x_ij (for P_i) and sum_j m_j F f^n x_ij (for R_i)
             sp0 = 0.0
             sp1 = 0.0
@@ -312,9 +322,10 @@ def specialised(kind, dim):
                                          0.5 * (cq[i] + cn[j]), 0.5 * (rhoq[i] + rhon[j]))
                 mj = mn[j]
                 mF = mj * F
-                sp0 += mF * d0
-                sp1 += mF * d1
-                sp2 += mF * d2
+                mS = mF * neighbour_scale[j] if scale_neighbour else mF
+                sp0 += mS * d0
+                sp1 += mS * d1
+                sp2 += mS * d2
                 # the neighbour's stress term P_j . x_ij
                 t0, t1, t2 = _matvec(dim, Pn, j, d0, d1, d2)
                 if use_R:
@@ -323,21 +334,26 @@ def specialised(kind, dim):
                     t0 += fn * s0
                     t1 += fn * s1
                     t2 += fn * s2
-                    mFf = mF * fn
+                    mFf = mS * fn
                     sr0 += mFf * d0
                     sr1 += mFf * d1
                     sr2 += mFf * d2
                 if use_av:
-                    t0 -= visc * d0
-                    t1 -= visc * d1
-                    t2 -= visc * d2
+                    if scale_query or scale_neighbour:
+                        v0 -= mF * visc * d0
+                        v1 -= mF * visc * d1
+                        v2 -= mF * visc * d2
+                    else:
+                        t0 -= visc * d0
+                        t1 -= visc * d1
+                        t2 -= visc * d2
                 if use_cond:
                     rhom = 0.5 * (rhoq[i] + rhon[j])
                     vsig = math.sqrt(abs(pq[i] - pn[j]) / rhom)
                     heat += mj * alpha_u * vsig * (eq[i] - en[j]) / rhom * F * math.sqrt(r2)
-                a0 += mF * t0
-                a1 += mF * t1
-                a2 += mF * t2
+                a0 += mS * t0
+                a1 += mS * t1
+                a2 += mS * t2
                 if use_xsph:
                     w = mj / (0.5 * (rhoq[i] + rhon[j])) * norm / (hij ** dim) * shape(
                         kind, dim, q)
@@ -354,6 +370,13 @@ def specialised(kind, dim):
                 a0 += p0
                 a1 += p1
                 a2 += p2
+            if scale_query:
+                a0 *= query_scale[i]
+                a1 *= query_scale[i]
+                a2 *= query_scale[i]
+            a0 += v0
+            a1 += v1
+            a2 += v2
             scale = mq[i] if as_force else 1.0
             if not accumulate:
                 for a in range(dim):
@@ -382,7 +405,8 @@ def specialised(kind, dim):
                       xq, vq, hq, voq, rhoq, cq, Pq, Rq, pq,
                       xn, vn, mn, rhon, hn, von, cn,
                       do_work, full_L, alpha, beta, use_R, n_exp, inv_wdp,
-                      work, work_dev, L, drho, accumulate, volume_rate):
+                      work, work_dev, L, drho, accumulate, volume_rate, query_scale,
+                      neighbour_scale):
         """Pair work of the last force pass and the kinematic rates, at its positions.
 
         The positions ``x`` are those of the force pass; ``vo`` are its velocities
@@ -416,10 +440,14 @@ def specialised(kind, dim):
             accumulate: add to the outputs instead of overwriting them.
             volume_rate: the density rate weighted by the neighbours' volumes and scaled by
                 rho_i (a rate the particle's own density bounds, for large density ratios).
+            query_scale, neighbour_scale: as in :func:`force_pass`: the stress work and
+                the kinematic rates scaled, the viscous work not.
         """
         norm = kernel_norm(kind, dim)
         use_av = alpha > 0.0 or beta > 0.0
         viscous_work = use_av and do_work
+        scale_query = query_scale.shape[0] > 0
+        scale_neighbour = neighbour_scale.shape[0] > 0
         for i in prange(nq):
             # T = sum_j m_j F (vbar_j - vbar_i) (x) x_ij, U the same weighted by f^n,
             # G = sum_j (m_j/rho_j) F (v_j - v_i) (x) x_ij
@@ -444,7 +472,8 @@ def specialised(kind, dim):
                 q, F, visc = _pair_terms(kind, dim, norm, r2, hij, viscous_work, alpha, beta,
                                          o0 * d0 + o1 * d1 + o2 * d2, 0.5 * (cq[i] + cn[j]),
                                          0.5 * (rhoq[i] + rhon[j]))
-                mF = mn[j] * F
+                mV = mn[j] * F  # the viscous work's, unscaled
+                mF = mV * neighbour_scale[j] if scale_neighbour else mV
                 u0 = vn[j, 0] - vq[i, 0]
                 u1 = vn[j, 1] - vq[i, 1] if dim >= 2 else 0.0
                 u2 = vn[j, 2] - vq[i, 2] if dim == 3 else 0.0
@@ -486,7 +515,7 @@ def specialised(kind, dim):
                         U21 += fn * w2 * d1
                         U22 += fn * w2 * d2
                     if use_av:
-                        wv -= 0.5 * visc * mF * (w0 * d0 + w1 * d1 + w2 * d2)
+                        wv -= 0.5 * visc * mV * (w0 * d0 + w1 * d1 + w2 * d2)
             if not accumulate:
                 drho[i] = 0.0
                 if do_work:
@@ -496,19 +525,20 @@ def specialised(kind, dim):
                     for a in range(3):
                         for b in range(3):
                             L[i, a, b] = 0.0
-            drho[i] += rhoq[i] * dr if volume_rate else dr
+            f = query_scale[i] if scale_query else 1.0
+            drho[i] += f * (rhoq[i] * dr if volume_rate else dr)
             if full_L:
-                L[i, 0, 0] += g00
+                L[i, 0, 0] += f * g00
                 if dim >= 2:
-                    L[i, 0, 1] += g01
-                    L[i, 1, 0] += g10
-                    L[i, 1, 1] += g11
+                    L[i, 0, 1] += f * g01
+                    L[i, 1, 0] += f * g10
+                    L[i, 1, 1] += f * g11
                 if dim == 3:
-                    L[i, 0, 2] += g02
-                    L[i, 1, 2] += g12
-                    L[i, 2, 0] += g20
-                    L[i, 2, 1] += g21
-                    L[i, 2, 2] += g22
+                    L[i, 0, 2] += f * g02
+                    L[i, 1, 2] += f * g12
+                    L[i, 2, 0] += f * g20
+                    L[i, 2, 1] += f * g21
+                    L[i, 2, 2] += f * g22
             if do_work:
                 wp = Pq[i, 0, 0] * T00
                 tr = T00
@@ -527,9 +557,9 @@ def specialised(kind, dim):
                     if dim == 3:
                         wr += (Rq[i, 0, 2] * U02 + Rq[i, 1, 2] * U12 + Rq[i, 2, 0] * U20
                                + Rq[i, 2, 1] * U21 + Rq[i, 2, 2] * U22)
-                work[i] += wp + wr + wv
+                work[i] += f * (wp + wr) + wv
                 # P = -p/rho^2 I + S/rho^2: the deviatoric part adds back the pressure term
-                work_dev[i] += wp + pq[i] / (rhoq[i] * rhoq[i]) * tr
+                work_dev[i] += f * (wp + pq[i] / (rhoq[i] * rhoq[i]) * tr)
 
     @njit(parallel=True, cache=True)
     def density_sum(nq, offsets, indices, xq, hq, xn, mn, hn, out):
@@ -549,14 +579,20 @@ def specialised(kind, dim):
     return force_pass, material_pass, density_sum
 
 
-def force_pass(kind, dim, *args):
+#: The factors of a pass without scaled stress terms.
+_UNSCALED = np.zeros(0)
+
+
+def force_pass(kind, dim, *args, query_scale=None, neighbour_scale=None):
     """Momentum, conductivity and XSPH sums; see ``specialised(kind, dim)[0]``."""
-    specialised(kind, dim)[0](*args)
+    specialised(kind, dim)[0](*args, _UNSCALED if query_scale is None else query_scale,
+                              _UNSCALED if neighbour_scale is None else neighbour_scale)
 
 
-def material_pass(kind, dim, *args):
+def material_pass(kind, dim, *args, query_scale=None, neighbour_scale=None):
     """Pair work and kinematic rates; see ``specialised(kind, dim)[1]``."""
-    specialised(kind, dim)[1](*args)
+    specialised(kind, dim)[1](*args, _UNSCALED if query_scale is None else query_scale,
+                              _UNSCALED if neighbour_scale is None else neighbour_scale)
 
 
 def density_sum(kind, dim, *args):

@@ -270,24 +270,6 @@ class Sources:
         return self.x.shape[0]
 
 
-class _SourcePart(NamedTuple):
-    """One part of the source-pair terms (see SPHSolver._source_parts): the factor on it
-    (None: 1), the stress arrays of the particles and of the sources, the viscosity,
-    whether the artificial stress is in it, the XSPH coefficient, and ``pressure`` 0.0
-    when the particles' and sources' pressures are left out (the viscous part)."""
-
-    scale: object
-    P: np.ndarray
-    R: np.ndarray
-    Ps: np.ndarray
-    Rs: np.ndarray
-    alpha: float
-    beta: float
-    use_R: bool
-    xsph: float
-    pressure: object
-
-
 class _SourcePairs(NamedTuple):
     """The source pairs of a force pass, kept for the material pass at its positions: the
     sources, their pairs from the particles (off, ind) and from the sources (off_t, ind_t:
@@ -688,17 +670,12 @@ class SPHSolver:
         else:
             off, ind = pairs
         scale = self._source_scale(ps.x, off, ind, s, s.x[:, :dim])
-        parts = self._source_parts(scale, use_R, Ps, Rs)
         acc_before = self.acc.copy() if s.friction is not None else None
-        for part in parts:
-            acc = self.acc if part.scale is None else np.zeros_like(self.acc)
-            force_pass(self.kernel, dim, no, off, ind,
-                       ps.x, ps.v, ps.m, ps.rho, ps.h, ps.c, part.P, part.R, ps.e, ps.p,
-                       s.x, s.v, s.m, s.rho, s.h, s.c, part.Ps, part.Rs, s.e, s.p,
-                       part.alpha, part.beta, part.use_R, nexp, inv_wdp, part.xsph, 0.0,
-                       acc, self._de, self._xsph, True, False)
-            if part.scale is not None:
-                self.acc += part.scale[:, None] * acc
+        force_pass(self.kernel, dim, no, off, ind,
+                   ps.x, ps.v, ps.m, ps.rho, ps.h, ps.c, self._P, self._R, ps.e, ps.p,
+                   s.x, s.v, s.m, s.rho, s.h, s.c, Ps, Rs, s.e, s.p,
+                   self.alpha, self.beta, use_R, nexp, inv_wdp, self.xsph, 0.0,
+                   self.acc, self._de, self._xsph, True, False, query_scale=scale)
         # sources <- owned (reaction): the factor of particle j scales its mass in the pair;
         # the same pairs seen from the sources (the pair criterion and the gate are
         # symmetric), kept with the factors for the material pass at these positions
@@ -707,13 +684,12 @@ class SPHSolver:
         pairs = _SourcePairs(s, off, ind, *transpose_csr(off, ind, len(s)), scale)
         self._source_pairs = pairs
         force = np.zeros((len(s), dim))
-        for part in parts:
-            force_pass(self.kernel, dim, len(s), pairs.off_t, pairs.ind_t,
-                       s.x, s.v, s.m, s.rho, s.h, s.c, part.Ps, part.Rs, s.e, s.p,
-                       ps.x, ps.v, self._scaled_masses(part.scale), ps.rho, ps.h, ps.c,
-                       part.P, part.R, ps.e, ps.p,
-                       part.alpha, part.beta, part.use_R, nexp, inv_wdp, 0.0, 0.0,
-                       force, np.zeros(1), np.zeros((1, dim)), True, True)
+        force_pass(self.kernel, dim, len(s), pairs.off_t, pairs.ind_t,
+                   s.x, s.v, s.m, s.rho, s.h, s.c, Ps, Rs, s.e, s.p,
+                   ps.x, ps.v, ps.m, ps.rho, ps.h, ps.c, self._P, self._R, ps.e, ps.p,
+                   self.alpha, self.beta, use_R, nexp, inv_wdp, 0.0, 0.0,
+                   force, np.zeros(1), np.zeros((1, dim)), True, True,
+                   neighbour_scale=scale)  # its neighbours: owned particles only
         if acc_before is not None:
             _, shares = self._friction_shares(off, ind)
             for d in range(dim):
@@ -761,28 +737,14 @@ class SPHSolver:
         pair_rows = np.repeat(np.arange(len(counts)), counts)
         return pair_rows, self.friction_cut[pair_rows] / counts[pair_rows, None]
 
-    def _source_parts(self, scale, use_R, Ps, Rs):
-        """The pair terms of the source passes: all in one part, or with the consistency
-        factors the stress (scaled) and the artificial viscosity and XSPH (unscaled: they
-        damp approach and are no kernel-sum matter; scaled down, they let particles through
-        at km/s impacts).
-
-        Ps, Rs: the sources' stress arrays, or None where no pass reads them (the
-        particles' material pass without the sources' energy).
-        """
-        if scale is None:
-            return [_SourcePart(None, self._P, self._R, Ps, Rs, self.alpha, self.beta, use_R,
-                                self.xsph, None)]
-        stress = _SourcePart(scale, self._P, self._R, Ps, Rs, 0.0, 0.0, use_R, 0.0, None)
-        viscous = _SourcePart(None, np.zeros_like(self._P), np.zeros_like(self._R),
-                              None if Ps is None else np.zeros_like(Ps),
-                              None if Rs is None else np.zeros_like(Rs), self.alpha,
-                              self.beta, False, self.xsph, 0.0)
-        return [stress, viscous]
-
     def _source_scale(self, x, off, ind, s, xs):
         """Factor lambda_i of each owned particle's source pairs (Sources.consistent), or
         None (all 1).
+
+        It scales the pairs' stress terms only (``query_scale`` and ``neighbour_scale`` of
+        the passes); the artificial viscosity and XSPH stay unscaled: they damp approach
+        and are no kernel-sum matter (scaled down, they let particles through at km/s
+        impacts).
 
         Args:
             x: positions of the particles (owned and ghosts) the pairs are evaluated at.
@@ -805,14 +767,6 @@ class SPHSolver:
         consistency_factors(rows, off, ind, s.normal, g_real, g_src, *CONSISTENCY_BOUNDS,
                             scale)
         return scale
-
-    def _scaled_masses(self, scale):
-        """The particles' masses with the owned ones times ``scale`` (None: unscaled)."""
-        if scale is None:
-            return self.ps.m
-        m = self.ps.m.copy()
-        m[: self.ps.n_owned] *= scale
-        return m
 
     def _contact_gate(self, off, ind, x, s):
         """The pairs (off, ind) of cross_pairs (rows: the owned particles, columns: the
@@ -953,26 +907,12 @@ class SPHSolver:
             scale = self._source_scale(x_p, off, ind, s, xs[:, :dim])
             off_t = ind_t = None
         self._source_pairs = None
-        # the sources' stress enters only the pass seen from them (their energy)
-        Ps, Rs = (self._source_arrays(s, use_R, eps) if s.energy is not None
-                  else (None, None))
-        parts = self._source_parts(scale, use_R, Ps, Rs)
-        totals = (self._work, self._work_dev, self._L, self._drho)
-        for part in parts:
-            # the viscous part adds its work only (its rates are the stress part's)
-            out = (totals if part.scale is None and part.pressure is None else
-                   tuple(np.zeros_like(a) for a in totals))
-            material_pass(self.kernel, dim, no, off, ind,
-                          x_p, ps.v, ps.h, self._v_old, ps.rho, ps.c, part.P, part.R,
-                          ps.p if part.pressure is None else np.zeros_like(ps.p),
-                          xs, s.v, s.m, s.rho, s.h, vs_old, s.c,
-                          True, self.has_strength, part.alpha, part.beta, part.use_R, nexp,
-                          inv_wdp, *out, True, self._volume_rate)
-            if part.scale is not None:
-                for total, rate in zip(totals, out):
-                    total += part.scale.reshape((-1,) + (1,) * (rate.ndim - 1)) * rate
-            elif part.pressure is not None:
-                self._work += out[0]
+        material_pass(self.kernel, dim, no, off, ind,
+                      x_p, ps.v, ps.h, self._v_old, ps.rho, ps.c, self._P, self._R, ps.p,
+                      xs, s.v, s.m, s.rho, s.h, vs_old, s.c,
+                      True, self.has_strength, self.alpha, self.beta, use_R, nexp, inv_wdp,
+                      self._work, self._work_dev, self._L, self._drho, True,
+                      self._volume_rate, query_scale=scale)
         friction_work = None
         if self.friction_cut is not None:
             pair_rows, friction = self._friction_shares(off, ind)
@@ -989,16 +929,15 @@ class SPHSolver:
             ns = len(s)
             if off_t is None:
                 off_t, ind_t = transpose_csr(off, ind, ns)
+            # the sources' stress enters only this pass (their energy)
+            Ps, Rs = self._source_arrays(s, use_R, eps)
             s.energy[:] = 0.0
-            for part in parts:
-                material_pass(self.kernel, dim, ns, off_t, ind_t,
-                              xs, s.v, s.h, vs_old, s.rho, s.c, part.Ps, part.Rs,
-                              s.p if part.pressure is None else np.zeros_like(s.p),
-                              x_p, ps.v, self._scaled_masses(part.scale), ps.rho, ps.h,
-                              self._v_old, ps.c,
-                              True, False, part.alpha, part.beta, part.use_R, nexp, inv_wdp,
-                              s.energy, np.zeros(ns), np.zeros((ns, 3, 3)), np.zeros(ns),
-                              True, False)
+            material_pass(self.kernel, dim, ns, off_t, ind_t,
+                          xs, s.v, s.h, vs_old, s.rho, s.c, Ps, Rs, s.p,
+                          x_p, ps.v, ps.m, ps.rho, ps.h, self._v_old, ps.c,
+                          True, False, self.alpha, self.beta, use_R, nexp, inv_wdp,
+                          s.energy, np.zeros(ns), np.zeros((ns, 3, 3)), np.zeros(ns),
+                          True, False, neighbour_scale=scale)
             if friction_work is not None:
                 s.energy += 0.5 * np.bincount(ind, weights=friction_work,
                                               minlength=ns) / s.m
