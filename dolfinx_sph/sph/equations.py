@@ -472,14 +472,14 @@ def specialised(kind, dim):
                 q, F, visc = _pair_terms(kind, dim, norm, r2, hij, viscous_work, alpha, beta,
                                          o0 * d0 + o1 * d1 + o2 * d2, 0.5 * (cq[i] + cn[j]),
                                          0.5 * (rhoq[i] + rhon[j]))
-                mV = mn[j] * F  # the viscous work's, unscaled
-                mF = mV * neighbour_scale[j] if scale_neighbour else mV
+                mF = mn[j] * F
+                mS = mF * neighbour_scale[j] if scale_neighbour else mF  # in the stress terms
                 u0 = vn[j, 0] - vq[i, 0]
                 u1 = vn[j, 1] - vq[i, 1] if dim >= 2 else 0.0
                 u2 = vn[j, 2] - vq[i, 2] if dim == 3 else 0.0
-                dr -= (mF / rhon[j] if volume_rate else mF) * (u0 * d0 + u1 * d1 + u2 * d2)
+                dr -= (mS / rhon[j] if volume_rate else mS) * (u0 * d0 + u1 * d1 + u2 * d2)
                 if full_L:
-                    vF = mF / rhon[j]
+                    vF = mS / rhon[j]
                     g00 += vF * u0 * d0
                     g01 += vF * u0 * d1
                     g02 += vF * u0 * d2
@@ -494,17 +494,17 @@ def specialised(kind, dim):
                     w0 = 0.5 * (u0 - o0)
                     w1 = 0.5 * (u1 - o1)
                     w2 = 0.5 * (u2 - o2)
-                    T00 += mF * w0 * d0
-                    T01 += mF * w0 * d1
-                    T02 += mF * w0 * d2
-                    T10 += mF * w1 * d0
-                    T11 += mF * w1 * d1
-                    T12 += mF * w1 * d2
-                    T20 += mF * w2 * d0
-                    T21 += mF * w2 * d1
-                    T22 += mF * w2 * d2
+                    T00 += mS * w0 * d0
+                    T01 += mS * w0 * d1
+                    T02 += mS * w0 * d2
+                    T10 += mS * w1 * d0
+                    T11 += mS * w1 * d1
+                    T12 += mS * w1 * d2
+                    T20 += mS * w2 * d0
+                    T21 += mS * w2 * d1
+                    T22 += mS * w2 * d2
                     if use_R:
-                        fn = mF * _stress_factor(kind, dim, q, inv_wdp, n_exp)
+                        fn = mS * _stress_factor(kind, dim, q, inv_wdp, n_exp)
                         U00 += fn * w0 * d0
                         U01 += fn * w0 * d1
                         U02 += fn * w0 * d2
@@ -515,7 +515,7 @@ def specialised(kind, dim):
                         U21 += fn * w2 * d1
                         U22 += fn * w2 * d2
                     if use_av:
-                        wv -= 0.5 * visc * mV * (w0 * d0 + w1 * d1 + w2 * d2)
+                        wv -= 0.5 * visc * mF * (w0 * d0 + w1 * d1 + w2 * d2)
             if not accumulate:
                 drho[i] = 0.0
                 if do_work:
