@@ -286,6 +286,8 @@ def specialised(kind, dim):
         use_cond = alpha_u > 0.0
         scale_query = query_scale.shape[0] > 0
         scale_neighbour = neighbour_scale.shape[0] > 0
+        # scaled stress terms: the viscosity summed apart, unscaled
+        viscosity_apart = scale_query or scale_neighbour
         for i in prange(nq):
             # the stress terms, and the viscosity's apart when they are scaled
             a0 = 0.0
@@ -339,7 +341,7 @@ def specialised(kind, dim):
                     sr1 += mFf * d1
                     sr2 += mFf * d2
                 if use_av:
-                    if scale_query or scale_neighbour:
+                    if viscosity_apart:
                         v0 -= mF * visc * d0
                         v1 -= mF * visc * d1
                         v2 -= mF * visc * d2
@@ -465,9 +467,10 @@ def specialised(kind, dim):
                 hij = 0.5 * (hq[i] + hn[j])
                 if r2 >= _SUPPORT2 * hij * hij:
                     continue
-                o0 = voq[i, 0] - von[j, 0]
-                o1 = voq[i, 1] - von[j, 1] if dim >= 2 else 0.0
-                o2 = voq[i, 2] - von[j, 2] if dim == 3 else 0.0
+                # the force pass's relative velocity (the pair work's other half)
+                o0 = voq[i, 0] - von[j, 0] if do_work else 0.0
+                o1 = voq[i, 1] - von[j, 1] if do_work and dim >= 2 else 0.0
+                o2 = voq[i, 2] - von[j, 2] if do_work and dim == 3 else 0.0
                 # the viscosity with the force pass's velocities (its work)
                 q, F, visc = _pair_terms(kind, dim, norm, r2, hij, viscous_work, alpha, beta,
                                          o0 * d0 + o1 * d1 + o2 * d2, 0.5 * (cq[i] + cn[j]),
