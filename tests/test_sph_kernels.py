@@ -134,6 +134,26 @@ def test_cross_pairs_of_distant_sets_match_brute_force(dim, n_query):
         assert off.shape == (n_query + 1,) and not off.any() and ind.shape == (0,)
 
 
+def test_cross_pairs_over_a_sparse_grid_match_brute_force():
+    # two small clusters far apart: the grid over both has 13e6 cells for 400 sources, so
+    # rows are found by binary search in the sorted keys, not from dense cell starts
+    rng = np.random.default_rng(11)
+    xs = np.concatenate([0.02 * rng.random((200, 3)), 1.0 + 0.02 * rng.random((200, 3))])
+    hs = 0.004 * (0.5 + rng.random(400))
+    xq = xs[::3] + 0.003 * rng.standard_normal((134, 3))
+    hq = np.full(134, 0.005)
+    off, ind = cross_pairs(xq, hq, xs, hs)
+    expected = _brute(xq, hq, xs, hs, False)
+    assert len(expected) > 1000
+    assert _pairs(off, ind) == expected
+
+
+def test_cross_pairs_reject_a_grid_past_the_key_range():
+    xs = np.array([[0.0, 0.0, 0.0], [1e7, 1e7, 1e7]])
+    with pytest.raises(ValueError, match="spans too many cells"):
+        cross_pairs(xs, np.full(2, 1e-3), xs, np.full(2, 1e-3))
+
+
 @pytest.mark.parametrize("one_pass_slots", [0, 2**25])
 def test_both_list_builds_match_brute_force(monkeypatch, one_pass_slots):
     # the list over more candidates than the one-pass slots is built in two distance passes

@@ -7,6 +7,7 @@ from numba import njit
 
 from dolfinx_sph.fe.kernels import determinant
 from dolfinx_sph.sph.kernels import kernel_value
+from dolfinx_sph.sph.neighbours import set_components, widen
 
 # Edges of a facet whose longest one is the facet size L_n, as local vertex pairs:
 # 2-D facet (segment); 3-D triangle; 3-D quadrilateral face in DOLFINx's tensor order.
@@ -158,15 +159,15 @@ def cells_in_box(x, cells, lo, hi):
 @njit(cache=True)
 def cells_bounds(x, cells, lo, hi):
     """lo, hi (dim,) out: the bounding box of the nodes of the given cells."""
-    for a in range(lo.shape[0]):
-        lo[a] = np.inf
-        hi[a] = -np.inf
+    dim = lo.shape[0]
+    lo0 = lo1 = lo2 = np.inf
+    hi0 = hi1 = hi2 = -np.inf
     for c in range(cells.shape[0]):
         for k in range(cells.shape[1]):
-            for a in range(lo.shape[0]):
-                value = x[cells[c, k], a]
-                lo[a] = min(lo[a], value)
-                hi[a] = max(hi[a], value)
+            lo0, lo1, lo2, hi0, hi1, hi2 = widen(x, cells[c, k], dim, lo0, lo1, lo2, hi0,
+                                                 hi1, hi2)
+    set_components(lo, dim, lo0, lo1, lo2)
+    set_components(hi, dim, hi0, hi1, hi2)
 
 
 @njit(cache=True)

@@ -42,6 +42,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from .._threads import parallel_and_serial
 from .kernels import SUPPORT, dshape_over_q, kernel_norm, shape
 
 #: (r / h_ij)^2 at the edge of the support: pairs beyond it (the list's skin) are skipped.
@@ -289,6 +290,8 @@ def specialised(kind, dim):
         # scaled stress terms: the viscosity summed apart, unscaled
         viscosity_apart = scale_query or scale_neighbour
         for i in prange(nq):
+            if accumulate and offsets[i] == offsets[i + 1]:
+                continue  # adds nothing (the source passes: most rows are empty)
             # the stress terms, and the viscosity's apart when they are scaled
             a0 = 0.0
             a1 = 0.0
@@ -451,6 +454,8 @@ def specialised(kind, dim):
         scale_query = query_scale.shape[0] > 0
         scale_neighbour = neighbour_scale.shape[0] > 0
         for i in prange(nq):
+            if accumulate and offsets[i] == offsets[i + 1]:
+                continue  # adds nothing (as in force_pass)
             # T = sum_j m_j F (vbar_j - vbar_i) (x) x_ij, U the same weighted by f^n,
             # G = sum_j (m_j/rho_j) F (v_j - v_i) (x) x_ij
             T00 = T01 = T02 = T10 = T11 = T12 = T20 = T21 = T22 = 0.0
@@ -624,23 +629,77 @@ def moment_matrix(kind, dim, n, offsets, indices, x, m, rho, h, out):
                     out[i, a, b] += vol * (x[j, a] - x[i, a]) * F * (x[i, b] - x[j, b])
 
 
-@njit(parallel=True, cache=True)
-def gradient_sums(kind, dim, rows, offsets, indices, xq, hq, xn, mn, rhon, hn, out):
-    """out[r] += sum_j (m_j/rho_j) grad_i W_ij for query i = rows[r] over its listed
-    neighbours j (the kernel's zeroth-order consistency: zero inside a body)."""
+@njit(inline="always")
+def _gradient_sum(kind, dim, norm, i, offsets, indices, xq, hq, xn, mn, rhon, hn):
+    """sum_j (m_j/rho_j) grad_i W_ij of query i over its listed neighbours j (the kernel's
+    zeroth-order consistency: zero inside a body), as (g0, g1, g2)."""
+    g0 = 0.0
+    g1 = 0.0
+    g2 = 0.0
+    for k in range(offsets[i], offsets[i + 1]):
+        j = indices[k]
+        d0 = xq[i, 0] - xn[j, 0]
+        d1 = xq[i, 1] - xn[j, 1] if dim >= 2 else 0.0
+        d2 = xq[i, 2] - xn[j, 2] if dim == 3 else 0.0
+        hij = 0.5 * (hq[i] + hn[j])
+        _, F = _pair_kernel(kind, dim, norm, d0 * d0 + d1 * d1 + d2 * d2, hij)
+        vF = mn[j] / rhon[j] * F
+        g0 += vF * d0
+        g1 += vF * d1
+        g2 += vF * d2
+    return g0, g1, g2
+
+
+def _consistency_scale_form(kind, dim, off, ind, nb_off, nb_ind, x, h, m, rho, xs, ms, rhos,
+                            hs, source_normal, lo, hi, scale):
+    """scale[i] = -(g_real . n) / (g_src . n) within [lo, hi] for each particle i with
+    source pairs (off, ind), from its kernel-gradient sums over its particle neighbours
+    (g_real; list nb_off, nb_ind) and over its sources (g_src), n the sum of its sources'
+    normals: along n the sources stand in for the body (across it, e.g. at a free lateral
+    face, the particles' own sums are short of neighbours as any free surface is, which
+    is not the sources' to mend). A particle whose sources pull along the surface only
+    (level with it) keeps its scale."""
     norm = kernel_norm(kind, dim)
-    for r in prange(rows.shape[0]):
-        i = rows[r]
-        for k in range(offsets[i], offsets[i + 1]):
-            j = indices[k]
-            r2 = 0.0
-            for a in range(dim):
-                r2 += (xq[i, a] - xn[j, a]) ** 2
-            hij = 0.5 * (hq[i] + hn[j])
-            _, F = _pair_kernel(kind, dim, norm, r2, hij)
-            vol = mn[j] / rhon[j]
-            for a in range(dim):
-                out[r, a] += vol * F * (xq[i, a] - xn[j, a])
+    for i in prange(off.shape[0] - 1):
+        if off[i] == off[i + 1]:
+            continue
+        r0, r1, r2 = _gradient_sum(kind, dim, norm, i, nb_off, nb_ind, x, h, x, m, rho, h)
+        s0, s1, s2 = _gradient_sum(kind, dim, norm, i, off, ind, x, h, xs, ms, rhos, hs)
+        n0 = 0.0
+        n1 = 0.0
+        n2 = 0.0
+        for k in range(off[i], off[i + 1]):
+            n0 += source_normal[ind[k], 0]
+            n1 += source_normal[ind[k], 1] if dim >= 2 else 0.0
+            n2 += source_normal[ind[k], 2] if dim == 3 else 0.0
+        real_n = r0 * n0 + r1 * n1 + r2 * n2
+        src_n = s0 * n0 + s1 * n1 + s2 * n2
+        src2 = s0 * s0 + s1 * s1 + s2 * s2
+        normal2 = n0 * n0 + n1 * n1 + n2 * n2
+        if abs(src_n) > 1e-6 * math.sqrt(src2 * normal2):
+            scale[i] = min(hi, max(lo, -real_n / src_n))
+
+
+_consistency_scale, _consistency_scale_serial = parallel_and_serial(_consistency_scale_form)
+#: Below this many source pairs the factors are computed on one thread (a coupling
+#: surface's few thousand pairs take less time than waking the threads).
+_SERIAL_PAIRS = 4096
+
+
+def consistency_scale(kind, dim, off, ind, nb_off, nb_ind, x, h, m, rho, xs, ms, rhos, hs,
+                      source_normal, bounds):
+    """The consistency factors of particles (x, h, m, rho; neighbour list nb_off, nb_ind)
+    with sources (xs, ms, rhos, hs, source_normal) over their pairs (off, ind); see
+    ``_consistency_scale_form``.
+
+    Returns:
+        (len(off) - 1,) factors, 1 for particles without source pairs.
+    """
+    scale = np.ones(off.shape[0] - 1)
+    compute = _consistency_scale_serial if len(ind) < _SERIAL_PAIRS else _consistency_scale
+    compute(kind, dim, off, ind, nb_off, nb_ind, x, h, m, rho, xs, ms, rhos, hs,
+            source_normal, *bounds, scale)
+    return scale
 
 
 def summation_density(kind, dim, n, offsets, indices, x, m, h, out):

@@ -38,20 +38,64 @@ from .kernels import SUPPORT
 _MAX_KEY = 2**62
 #: A dense array of cell starts is used up to this many cells per particle.
 _DENSE_CELLS_PER_POINT = 8
+#: The error of a grid that would need more than _MAX_KEY cells.
+_TOO_MANY_CELLS = ("neighbour search: the particle cloud spans too many cells; remove "
+                   "particles that flew far away or increase the smoothing length")
 #: Search cells per search radius along each axis: with cells of half the radius a query
 #: scans 5^d cells, (5/2)^d radii^d instead of 3^d, i.e. 1.7x fewer candidates in 3-D.
 #: The grid is padded by this many layers, so a query's cells are always inside it.
 _SUBCELLS = 2
 
 
+@njit(inline="always")
+def _coordinates(x, i, dim):
+    """(x0, x1, x2) of point i, zeros past dim."""
+    return (x[i, 0], x[i, 1] if dim >= 2 else 0.0, x[i, 2] if dim == 3 else 0.0)
+
+
+@njit(inline="always")
+def components(v, dim):
+    """(v0, v1, v2) of a vector, zeros past dim."""
+    return (v[0], v[1] if dim >= 2 else 0.0, v[2] if dim == 3 else 0.0)
+
+
+@njit(inline="always")
+def set_components(v, dim, v0, v1, v2):
+    """v[:dim] = (v0, v1, v2)[:dim]."""
+    v[0] = v0
+    if dim >= 2:
+        v[1] = v1
+    if dim == 3:
+        v[2] = v2
+
+
+@njit(inline="always")
+def widen(x, i, dim, lo0, lo1, lo2, hi0, hi1, hi2):
+    """The box (lo0, lo1, lo2), (hi0, hi1, hi2) widened to hold point i of x, as the six
+    bounds. Box passes keep their bounds in locals: written to arrays at every point,
+    which the compiler must assume alias x, a pass took 3 ns a point."""
+    lo0 = min(lo0, x[i, 0])
+    hi0 = max(hi0, x[i, 0])
+    if dim >= 2:
+        lo1 = min(lo1, x[i, 1])
+        hi1 = max(hi1, x[i, 1])
+    if dim == 3:
+        lo2 = min(lo2, x[i, 2])
+        hi2 = max(hi2, x[i, 2])
+    return lo0, lo1, lo2, hi0, hi1, hi2
+
+
 @njit(cache=True)
 def _extend_bounds(x, n, lo, hi):
     """Widen the box [lo, hi] to hold x[:n] (in place; one pass: numpy's min and max over
     an axis cost tens of microseconds each on the small sets of a coupling surface)."""
+    dim = x.shape[1]
+    lo0, lo1, lo2 = components(lo, dim)
+    hi0, hi1, hi2 = components(hi, dim)
     for i in range(n):
-        for a in range(x.shape[1]):
-            lo[a] = min(lo[a], x[i, a])
-            hi[a] = max(hi[a], x[i, a])
+        lo0, lo1, lo2, hi0, hi1, hi2 = widen(x, i, dim, lo0, lo1, lo2, hi0, hi1, hi2)
+    set_components(lo, dim, lo0, lo1, lo2)
+    set_components(hi, dim, hi0, hi1, hi2)
 
 
 @njit(cache=True)
@@ -66,9 +110,6 @@ def _box(x, n, extra):
     return lo, hi
 
 
-def _bounds(x, n, extra=None):
-    """(lo, hi) of the box of x[:n] and of the points of extra; zeros when both are empty."""
-    return _box(x, n, x[:0] if extra is None else extra)
 
 
 @njit(cache=True)
@@ -85,14 +126,11 @@ def _grid_of_box(lo, hi, cell_size):
     return lo3, ncell, total
 
 
-def _grid(x, n, cell_size, extra=None):
-    """Origin and padded cell counts of a grid of cells covering x[:n] (and extra)."""
-    lo3, ncell, total = _grid_of_box(*_bounds(x, n, extra), cell_size)
+def _grid(x, n, cell_size):
+    """Origin and padded cell counts of a grid of cells covering x[:n]."""
+    lo3, ncell, total = _grid_of_box(*_box(x, n, x[:0]), cell_size)
     if total > _MAX_KEY:
-        raise ValueError(
-            "neighbour search: the particle cloud spans too many cells; remove particles that "
-            "flew far away or increase the smoothing length"
-        )
+        raise ValueError(_TOO_MANY_CELLS)
     return lo3, ncell
 
 
@@ -167,12 +205,6 @@ def _candidates(i, xq, sorted_keys, cell_start, lo, inv_cell, ncell):
             s, e = _row(dz, dy, cx, cy, cz, sorted_keys, cell_start, ncell)
             count += e - s
     return count
-
-
-@njit(inline="always")
-def _coordinates(x, i, dim):
-    """(x0, x1, x2) of point i, zeros past dim."""
-    return (x[i, 0], x[i, 1] if dim >= 2 else 0.0, x[i, 2] if dim == 3 else 0.0)
 
 
 @njit(inline="always")
@@ -283,15 +315,14 @@ def _fill_chunks():
     return 64 * numba.get_num_threads()
 
 
-def _sorted_cells(x, n, cell_size, cover=None):
+def _sorted_cells(x, n, cell_size):
     """Cells of x[:n]: origin, 1/size, counts, sorted keys, start of each cell, order.
 
-    The grid covers x[:n] and the points of ``cover`` (queries that are not in x must lie
-    inside it). A dense array of cell starts is made when the grid has at most
+    A dense array of cell starts is made when the grid has at most
     ``_DENSE_CELLS_PER_POINT`` cells per point; otherwise rows are found by binary search
     in the sorted keys and the start array is empty.
     """
-    lo, ncell = _grid(x, n, cell_size, cover)
+    lo, ncell = _grid(x, n, cell_size)
     inv = 1.0 / cell_size
     keys = _keys(x, 0, n, lo, inv, ncell)
     # numpy's stable sort, not numba's: it takes the runs of keys that stay sorted between
@@ -311,12 +342,18 @@ def _cell_starts(keys, order, ncell, dense_limit):
     total = ncell[0] * ncell[1] * ncell[2]
     if total > dense_limit:
         return skeys, np.zeros(0, dtype=np.int64)
-    start = np.zeros(total + 1, dtype=np.int64)
-    for k in range(skeys.shape[0]):
-        start[skeys[k] + 1] += 1
-    for c in range(total):
+    return skeys, _key_starts(keys, total)
+
+
+@njit(cache=True)
+def _key_starts(keys, n_keys):
+    """Start of each key of [0, n_keys) in the sorted keys (n_keys + 1 entries)."""
+    start = np.zeros(n_keys + 1, dtype=np.int64)
+    for k in range(keys.shape[0]):
+        start[keys[k] + 1] += 1
+    for c in range(n_keys):
         start[c + 1] += start[c]
-    return skeys, start
+    return start
 
 
 def neighbour_pairs(x, h, *, n_query=None, skin=0.0, n_sources=None):
@@ -349,13 +386,18 @@ def neighbour_pairs(x, h, *, n_query=None, skin=0.0, n_sources=None):
 def _near_box(x, h, h_other, lo, hi):
     """Indices of the points of x whose support, with any point of smoothing length up to
     h_other, can reach the box [lo, hi] (the box widened by SUPPORT (h_i + h_other) / 2)."""
+    dim = x.shape[1]
+    lo0, lo1, lo2 = components(lo, dim)
+    hi0, hi1, hi2 = components(hi, dim)
     keep = np.empty(x.shape[0], dtype=np.int64)
     count = 0
     for i in range(x.shape[0]):
         r = 0.5 * SUPPORT * (h[i] + h_other)
-        inside = True
-        for a in range(x.shape[1]):
-            inside &= (x[i, a] >= lo[a] - r) & (x[i, a] <= hi[a] + r)
+        inside = (x[i, 0] >= lo0 - r) & (x[i, 0] <= hi0 + r)
+        if dim >= 2:
+            inside &= (x[i, 1] >= lo1 - r) & (x[i, 1] <= hi1 + r)
+        if dim == 3:
+            inside &= (x[i, 2] >= lo2 - r) & (x[i, 2] <= hi2 + r)
         keep[count] = i
         count += inside
     return keep[:count]
@@ -372,42 +414,86 @@ def cross_pairs(xq, hq, xs, hs):
     Returns:
         (offsets, indices) in gather form over the query points; indices refer to sources.
     """
+    return _cross_search(np.ascontiguousarray(xq, dtype=np.float64),
+                         np.ascontiguousarray(hq, dtype=np.float64),
+                         np.ascontiguousarray(xs, dtype=np.float64),
+                         np.ascontiguousarray(hs, dtype=np.float64), _fill_chunks())
+
+
+@njit(cache=True)
+def _cross_search(xq, hq, xs, hs, n_chunks):
+    """:func:`cross_pairs` in one compiled call: it runs every step on the few hundred
+    points of a coupling surface, where a dozen numpy and numba calls from Python took
+    0.1 ms (a 2-D bar's 4800 particles against 288 virtual particles: 111 us)."""
     nq = xq.shape[0]
     ns = xs.shape[0]
-    none = np.zeros(nq + 1, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    offsets = np.zeros(nq + 1, dtype=np.int64)
     if ns == 0 or nq == 0:
-        return none
-    xq = np.ascontiguousarray(xq, dtype=np.float64)
-    hq = np.ascontiguousarray(hq, dtype=np.float64)
-    xs = np.ascontiguousarray(xs, dtype=np.float64)
-    hs = np.ascontiguousarray(hs, dtype=np.float64)
-    queries = _near_box(xq, hq, float(hs.max()), *_bounds(xs, ns))
-    if len(queries) == 0:
-        return none
-    xq_near, hq_near = _subset(xq, hq, queries, nq)
-    hq_max = float(hq_near.max())
-    sources = _near_box(xs, hs, hq_max, *_bounds(xq_near, len(queries)))
-    if len(sources) == 0:
-        return none
-    xs_near, hs_near = _subset(xs, hs, sources, ns)
-    cell = 0.5 * SUPPORT * (float(hs_near.max()) + hq_max) / _SUBCELLS
+        return offsets, np.zeros(0, dtype=np.int64)
+    lo, hi = _box(xs, ns, xs[:0])
+    queries = _near_box(xq, hq, hs.max(), lo, hi)
+    n_near = queries.shape[0]
+    if n_near == 0:
+        return offsets, np.zeros(0, dtype=np.int64)
+    xq_near, hq_near = _subset(xq, hq, queries)
+    hq_max = hq_near.max()
+    lo, hi = _box(xq_near, n_near, xq_near[:0])
+    sources = _near_box(xs, hs, hq_max, lo, hi)
+    if sources.shape[0] == 0:
+        return offsets, np.zeros(0, dtype=np.int64)
+    xs_near, hs_near = _subset(xs, hs, sources)
+    cell = 0.5 * SUPPORT * (hs_near.max() + hq_max) / _SUBCELLS
     # the grid must cover the query points too, so that their cells are inside it
-    lo, inv, ncell, skeys, start, order = _sorted_cells(xs_near, len(sources), cell,
-                                                        cover=xq_near)
-    offsets, indices = _build(xq_near, hq_near, len(queries), xs_near, hs_near, skeys, start,
-                              order, lo, inv, ncell, 0.0, False, _fill_chunks())
-    if len(sources) < ns:
-        indices = sources[indices]
-    if len(queries) < nq:
-        counts = np.zeros(nq + 1, dtype=np.int64)
-        counts[queries + 1] = np.diff(offsets)
-        offsets = np.cumsum(counts)
+    lo, hi = _box(xs_near, sources.shape[0], xq_near)
+    lo3, ncell, total = _grid_of_box(lo, hi, cell)
+    if total > _MAX_KEY:
+        raise ValueError(_TOO_MANY_CELLS)
+    inv = 1.0 / cell
+    keys = _keys(xs_near, 0, sources.shape[0], lo3, inv, ncell)
+    dense_limit = _DENSE_CELLS_PER_POINT * sources.shape[0] + 1024
+    if total <= dense_limit:
+        order, skeys, start = _counting_sort(keys, int(total))
+    else:
+        order = np.argsort(keys, kind="mergesort")  # stable: reproducible pair order
+        skeys, start = _cell_starts(keys, order, ncell, dense_limit)
+    if n_near < _SERIAL_QUERIES:
+        near_offsets, near_indices = _build_csr_serial(
+            xq_near, hq_near, n_near, xs_near, hs_near, skeys, start, order, lo3, inv, ncell,
+            0.0, False, n_chunks, _ONE_PASS_SLOTS)
+    else:
+        near_offsets, near_indices = _build_csr(
+            xq_near, hq_near, n_near, xs_near, hs_near, skeys, start, order, lo3, inv, ncell,
+            0.0, False, n_chunks, _ONE_PASS_SLOTS)
+    indices = np.empty(near_indices.shape[0], dtype=np.int64)
+    for k in range(indices.shape[0]):
+        indices[k] = sources[near_indices[k]]
+    for r in range(n_near):
+        offsets[queries[r] + 1] = near_offsets[r + 1] - near_offsets[r]
+    for i in range(nq):
+        offsets[i + 1] += offsets[i]
     return offsets, indices
 
 
-def _subset(x, h, keep, n):
-    """(x[keep], h[keep]), or x and h themselves when keep is all n points."""
-    if len(keep) == n:
+@njit(cache=True)
+def _counting_sort(keys, n_keys):
+    """(order, sorted keys, start of each key in them) of keys in [0, n_keys): a stable
+    counting sort, O(len + n_keys) (numba's merge sort of 200 keys took 9 us)."""
+    start = _key_starts(keys, n_keys)
+    order = np.empty(keys.shape[0], dtype=np.int64)
+    skeys = np.empty(keys.shape[0], dtype=np.int64)
+    slot = start[:-1].copy()
+    for k in range(keys.shape[0]):
+        key = keys[k]
+        order[slot[key]] = k
+        skeys[slot[key]] = key
+        slot[key] += 1
+    return order, skeys, start
+
+
+@njit(cache=True)
+def _subset(x, h, keep):
+    """(x[keep], h[keep]), or x and h themselves when keep is every point."""
+    if keep.shape[0] == x.shape[0]:
         return x, h
     return x[keep], h[keep]
 
@@ -434,14 +520,21 @@ def restrict_columns(offsets, indices, new_index):
     return out_offsets, out_indices[:count].copy()
 
 
+@njit(cache=True)
 def transpose_csr(offsets, indices, n_cols):
-    """Transpose a CSR adjacency: for each column, the rows that list it (sorted)."""
-    rows = np.repeat(np.arange(offsets.shape[0] - 1, dtype=np.int64), np.diff(offsets))
-    order = np.argsort(indices, kind="stable")
-    counts = np.bincount(indices, minlength=n_cols)
-    t_off = np.zeros(n_cols + 1, dtype=np.int64)
-    np.cumsum(counts, out=t_off[1:])
-    return t_off, rows[order]
+    """Transpose a CSR adjacency: for each column, the rows that list it (sorted).
+
+    A counting sort of the entries by column (compiled: numpy's repeat, argsort, bincount
+    and cumsum took 48 us on a coupling surface's few thousand pairs)."""
+    t_off = _key_starts(indices, n_cols)
+    slot = t_off[:-1].copy()
+    rows = np.empty(indices.shape[0], dtype=np.int64)
+    for i in range(offsets.shape[0] - 1):
+        for k in range(offsets[i], offsets[i + 1]):
+            c = indices[k]
+            rows[slot[c]] = i
+            slot[c] += 1
+    return t_off, rows
 
 
 def cell_sort_order(x, h, n_owned, *, skin=0.0):

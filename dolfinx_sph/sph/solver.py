@@ -27,7 +27,7 @@ from numba import njit, prange
 from ..materials import eos_update, update_points
 from ..materials.layout import KIND_STRENGTH, P_G, P_RHO0, STRENGTH_NONE
 from . import half_pairs
-from .equations import (artificial_stress, density_sum, force_pass, gradient_sums,
+from .equations import (artificial_stress, consistency_scale, density_sum, force_pass,
                         material_pass, stress_over_rho2, summation_density)
 from .kernels import SUPPORT, kernel_code, shape
 from .neighbours import (VerletList, cell_sort_order, cross_pairs, neighbour_pairs,
@@ -140,6 +140,9 @@ def gate_pairs(off, ind, x, m, mat, params, face, normal, reach):
     out_ind = np.empty(ind.shape[0], dtype=np.int64)
     count = 0
     for i in range(n_rows):
+        out_off[i + 1] = count
+        if off[i] == off[i + 1]:
+            continue  # no power for a particle without sources (most of them)
         limit = reach * (m[i] / params[mat[i], P_RHO0]) ** (1.0 / dim)
         for k in range(off[i], off[i + 1]):
             j = ind[k]
@@ -151,34 +154,6 @@ def gate_pairs(off, ind, x, m, mat, params, face, normal, reach):
                 count += 1
         out_off[i + 1] = count
     return out_off, out_ind[:count].copy()
-
-
-@njit(cache=True)
-def consistency_factors(rows, off, ind, source_normal, g_real, g_src, lo, hi, scale):
-    """Sources.consistent's factors, scale[rows[r]] = -(g_real_r . n_r) / (g_src_r . n_r)
-    within [lo, hi], from the kernel-gradient sums of each particle over its particle
-    neighbours (g_real) and over its source neighbours (g_src; pairs off, ind), with n_r
-    the sum of its sources' normals: along it the sources stand in for the body (across
-    it, e.g. at a free lateral face, the particles' own sums are short of neighbours as
-    any free surface is, which is not the sources' to mend). A particle whose sources
-    pull along the surface only (level with it) keeps its scale."""
-    dim = g_real.shape[1]
-    for r in range(rows.shape[0]):
-        i = rows[r]
-        real_n = 0.0
-        src_n = 0.0
-        src2 = 0.0
-        normal2 = 0.0
-        for d in range(dim):
-            n_d = 0.0
-            for k in range(off[i], off[i + 1]):
-                n_d += source_normal[ind[k], d]
-            real_n += g_real[r, d] * n_d
-            src_n += g_src[r, d] * n_d
-            src2 += g_src[r, d] * g_src[r, d]
-            normal2 += n_d * n_d
-        if abs(src_n) > 1e-6 * math.sqrt(src2 * normal2):
-            scale[i] = min(hi, max(lo, -real_n / src_n))
 
 
 def _row_sums(off, ind, values):
@@ -754,19 +729,10 @@ class SPHSolver:
         if not s.consistent or len(ind) == 0:
             return None
         ps = self.ps
-        dim = ps.dim
-        counts = np.diff(off)
-        rows = np.flatnonzero(counts > 0)
-        g_real = np.zeros((len(rows), dim))
-        g_src = np.zeros((len(rows), dim))
         nb = self.neighbours
-        gradient_sums(self.kernel, dim, rows, nb.offsets, nb.indices, x, ps.h, x, ps.m,
-                      ps.rho, ps.h, g_real)
-        gradient_sums(self.kernel, dim, rows, off, ind, x, ps.h, xs, s.m, s.rho, s.h, g_src)
-        scale = np.ones(ps.n_owned)
-        consistency_factors(rows, off, ind, s.normal, g_real, g_src, *CONSISTENCY_BOUNDS,
-                            scale)
-        return scale
+        return consistency_scale(self.kernel, ps.dim, off, ind, nb.offsets, nb.indices, x,
+                                 ps.h, ps.m, ps.rho, xs, s.m, s.rho, s.h, s.normal,
+                                 CONSISTENCY_BOUNDS)
 
     def _contact_gate(self, off, ind, x, s):
         """The pairs (off, ind) of cross_pairs (rows: the owned particles, columns: the
