@@ -142,7 +142,7 @@ def gate_pairs(off, ind, x, m, mat, params, face, normal, reach):
     for i in range(n_rows):
         out_off[i + 1] = count
         if off[i] == off[i + 1]:
-            continue  # no power for a particle without sources (most of them)
+            continue  # the spacing (a power) only for particles with sources: most have none
         limit = reach * (m[i] / params[mat[i], P_RHO0]) ** (1.0 / dim)
         for k in range(off[i], off[i + 1]):
             j = ind[k]
