@@ -110,8 +110,6 @@ def _box(x, n, extra):
     return lo, hi
 
 
-
-
 @njit(cache=True)
 def _grid_of_box(lo, hi, cell_size):
     """Origin (3,), padded cell counts (3,) and their product (float: it may pass int64)
