@@ -1,10 +1,11 @@
 """Coupling kernels against numpy scans: the binned facet searches, the facet reach sums, the
-sub-cell virtual particles and the per-cell block sums."""
+sub-cell virtual particles and the cells pulled out."""
 
 import numpy as np
 import pytest
 
 from dolfinx_sph.coupling import kernels
+from dolfinx_sph.materials.layout import NPARAM, P_RHO0
 
 
 def _scan_nearest(points, centre):
@@ -122,7 +123,8 @@ def test_facet_reach_sums_equal_the_scan(dim):
     """facet_reach_sums over surface.reach_lists: per facet the number of points within
     its reach, the sum of their h and how many touch it (less than CONTACT_REACH spacing
     in front of its plane, less than radius + spacing / 2 from its centre along it), as
-    a numpy scan of every facet-point pair gives; an empty spacing counts no touch."""
+    a numpy scan of every facet-point pair gives, with each point's spacing (m / rho0)^(1/dim)
+    from its material; an empty m counts no touch."""
     from dolfinx_sph.coupling.matching import CONTACT_REACH
     from dolfinx_sph.coupling.surface import reach_lists
 
@@ -139,11 +141,16 @@ def test_facet_reach_sums_equal_the_scan(dim):
                          rng.uniform(-1.0, 2.5, 3000)]
                         + ([rng.uniform(-2.0, 14.0, 3000)] if dim == 3 else []))
     h = rng.uniform(0.2, 0.4, len(x))
-    spacing_of = rng.uniform(0.2, 0.6, len(x))
+    # two materials: the spacing (m / rho0)^(1/dim) of each point
+    params = np.zeros((2, NPARAM))
+    params[:, P_RHO0] = [2700.0, 7850.0]
+    mat = rng.integers(0, 2, len(x)).astype(np.int32)
+    m = params[mat, P_RHO0] * rng.uniform(0.2, 0.6, len(x)) ** dim
+    spacing_of = (m / params[mat, P_RHO0]) ** (1.0 / dim)
     offsets, points = reach_lists(centre, reach, x)
     sums = np.zeros((len(centre), 3))
-    kernels.facet_reach_sums(offsets, points, h, x, np.ascontiguousarray(spacing_of[points]),
-                             centre, radius, normal, CONTACT_REACH, sums)
+    kernels.facet_reach_sums(offsets, points, h, x, m, mat, params, centre, radius, normal,
+                             CONTACT_REACH, sums)
     t = x[None, :, :] - centre[:, None, :]
     within = (t ** 2).sum(axis=2) < reach[:, None] ** 2
     height = np.einsum("fpd,fd->fp", t, normal)
@@ -154,8 +161,8 @@ def test_facet_reach_sums_equal_the_scan(dim):
     assert np.array_equal(sums[:, 0], within.sum(axis=1))
     assert np.allclose(sums[:, 1], (within * h).sum(axis=1), rtol=1e-13, atol=0.0)
     assert np.array_equal(sums[:, 2], touches.sum(axis=1))
-    kernels.facet_reach_sums(offsets, points, h, x, np.zeros(0), centre, radius, normal,
-                             CONTACT_REACH, sums)
+    kernels.facet_reach_sums(offsets, points, h, x, np.zeros(0), mat, params, centre, radius,
+                             normal, CONTACT_REACH, sums)
     assert not sums[:, 2].any() and np.array_equal(sums[:, 0], within.sum(axis=1))
 
 
@@ -203,17 +210,29 @@ def test_virtual_kinematics_of_distorted_cells(cell_name, eps):
     assert not weight[:start].any()  # rows before start untouched
 
 
-def test_block_sums_equal_numpy():
-    """block_sums: the row sums of consecutive blocks, empty blocks included, as numpy's
-    add.reduceat gives for the non-empty ones."""
+def test_pulled_cells_equal_numpy():
+    """pulled_cells marks every virtual particle of a cell whose net reaction has a positive
+    component along the normal of the facet nearest to the cell's mean virtual-particle
+    position, as numpy's per-cell sums and a scan of the facets give; cells of one to
+    eight rows, some pulled and some pushed."""
     rng = np.random.default_rng(2)
-    values = rng.standard_normal((50, 3))
-    offsets = np.array([0, 8, 8, 16, 43, 50], dtype=np.int64)
-    out = np.full((5, 3), np.nan)
-    kernels.block_sums(offsets, values, out)
-    expected = np.array([values[a:b].sum(axis=0) for a, b in zip(offsets[:-1], offsets[1:])])
-    assert np.allclose(out, expected, rtol=1e-14, atol=1e-15)
-    assert np.array_equal(out[1], np.zeros(3))
+    counts = rng.integers(1, 9, 40)
+    cell = np.repeat(rng.permutation(1000)[:40], counts).astype(np.int64)
+    x = rng.uniform(0.0, 10.0, (len(cell), 2))
+    force = rng.standard_normal((len(cell), 2))
+    centre = np.column_stack([np.linspace(0.0, 10.0, 21), np.zeros(21)])
+    normal = np.column_stack([rng.uniform(-0.5, 0.5, 21), np.ones(21)])
+    normal /= np.linalg.norm(normal, axis=1)[:, None]
+    pulled = np.zeros(len(cell), dtype=bool)
+    kernels.pulled_cells(cell, x, force, centre, normal, 0.5, pulled)
+    bounds = np.concatenate([[0], np.cumsum(counts)])
+    expected = np.zeros(len(cell), dtype=bool)
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        mean = x[a:b].mean(axis=0)
+        f = np.argmin(((centre - mean) ** 2).sum(axis=1))
+        expected[a:b] = force[a:b].sum(axis=0) @ normal[f] > 0.0
+    assert 0 < expected.sum() < len(cell)  # both kinds of cell
+    assert np.array_equal(pulled, expected)
 
 
 def test_gather_weighted_is_the_transpose_of_spread_weighted():

@@ -8,6 +8,7 @@ from numba import njit
 from dolfinx_sph.fe.kernels import determinant
 from dolfinx_sph.sph.kernels import kernel_value
 from dolfinx_sph.sph.neighbours import set_components, widen
+from dolfinx_sph.sph.solver import reference_spacing
 
 # Edges of a facet whose longest one is the facet size L_n, as local vertex pairs:
 # 2-D facet (segment); 3-D triangle; 3-D quadrilateral face in DOLFINx's tensor order.
@@ -90,19 +91,20 @@ def facet_geometry(x, facet_nodes, edges, inner_nodes, centre, size, radius, nor
 
 
 @njit(cache=True)
-def facet_reach_sums(offsets, points, h, x, spacing, centre, radius, normal, contact_reach,
-                     sums):
+def facet_reach_sums(offsets, points, h, x, m, mat, params, centre, radius, normal,
+                     contact_reach, sums):
     """Per facet f, over the points of its reach list ``points[offsets[f]:offsets[f + 1]]``
     (:func:`~dolfinx_sph.coupling.surface.reach_lists`): sums[f] = (their number, the sum
     of their h, how many touch the facet). A point touches when it is less than
-    ``contact_reach`` spacing[k] (its spacing, one per listed point) in front of the facet's
-    plane and less than the facet's radius + spacing[k] / 2 from its centre along the
-    plane; an empty spacing skips the touch count (tied mode). One pass instead of
-    bincounts, gathers and norms: facet_degrees took 0.56 -> 0.41 ms a step on the Hertz
-    contact's 324 facets.
+    ``contact_reach`` spacings in front of the facet's plane and less than the facet's
+    radius + half a spacing from its centre along the plane, its spacing the
+    :func:`~dolfinx_sph.sph.solver.reference_spacing` of its m, mat and the materials'
+    params; an empty m skips the touch count (tied mode). One pass instead of bincounts,
+    gathers and norms: facet_degrees took 0.56 -> 0.41 ms a step on the Hertz contact's
+    324 facets.
     """
     dim = x.shape[1]
-    touch = spacing.shape[0] > 0
+    touch = m.shape[0] > 0
     for f in range(offsets.shape[0] - 1):
         number = 0.0
         h_sum = 0.0
@@ -112,6 +114,7 @@ def facet_reach_sums(offsets, points, h, x, spacing, centre, radius, normal, con
             number += 1.0
             h_sum += h[p]
             if touch:
+                spacing = reference_spacing(m, mat, params, p, dim)
                 height = 0.0
                 r2 = 0.0
                 for d in range(dim):
@@ -120,12 +123,24 @@ def facet_reach_sums(offsets, points, h, x, spacing, centre, radius, normal, con
                     r2 += t * t
                 # the normal is a unit vector: |t - (t.n) n|^2 = |t|^2 - (t.n)^2
                 lateral = math.sqrt(max(r2 - height * height, 0.0))
-                if (height < contact_reach * spacing[k]
-                        and lateral < radius[f] + 0.5 * spacing[k]):
+                if height < contact_reach * spacing and lateral < radius[f] + 0.5 * spacing:
                     touching += 1.0
         sums[f, 0] = number
         sums[f, 1] = h_sum
         sums[f, 2] = touching
+
+
+@njit(cache=True)
+def spheres_box(centre, rows, radius):
+    """(lo, hi) (dim,): the box of the spheres around centre[rows[k]] of radius[k]
+    (rows not empty)."""
+    dim = centre.shape[1]
+    lo, hi = np.full(dim, np.inf), np.full(dim, -np.inf)
+    for k in range(rows.shape[0]):
+        for d in range(dim):
+            lo[d] = min(lo[d], centre[rows[k], d] - radius[k])
+            hi[d] = max(hi[d], centre[rows[k], d] + radius[k])
+    return lo, hi
 
 
 @njit(cache=True)
@@ -287,15 +302,46 @@ def virtual_kinematics(x, v, cells, selected, N, dN, simplex, out_x, out_v, weig
 
 
 @njit(cache=True)
-def block_sums(offsets, values, out):
-    """out[b] = the sum of the rows values[offsets[b]:offsets[b + 1]] (a cell's sub-cell
-    virtual particles are consecutive rows)."""
-    for b in range(offsets.shape[0] - 1):
-        for d in range(values.shape[1]):
-            total = 0.0
-            for i in range(offsets[b], offsets[b + 1]):
-                total += values[i, d]
-            out[b, d] = total
+def pulled_cells(cell, x, force, centre, normal, bin_size, pulled):
+    """Marks the virtual particles of the cells that the particles pull out of the solid:
+    the net reaction on a cell's virtual particles points along the outward normal of the
+    coupling facet whose centre is nearest to their mean position.
+
+    Args:
+        cell: (n,) the cell of each virtual particle; a cell's are consecutive rows.
+        x, force: (n, dim) their positions and reactions.
+        centre, normal: (F, dim) the coupling facets' centres and outward unit normals.
+        bin_size: the facets' size (:func:`nearest_centre`'s bins).
+        pulled: (n,) bool output.
+    """
+    n, dim = x.shape
+    runs = 0
+    for i in range(n):
+        if i == 0 or cell[i] != cell[i - 1]:
+            runs += 1
+    start = np.empty(runs + 1, dtype=np.int64)
+    where = np.zeros((runs, dim))
+    net = np.zeros((runs, dim))
+    b = -1
+    for i in range(n):
+        if i == 0 or cell[i] != cell[i - 1]:
+            b += 1
+            start[b] = i
+        for d in range(dim):
+            where[b, d] += x[i, d]
+            net[b, d] += force[i, d]
+    start[runs] = n
+    for b in range(runs):
+        for d in range(dim):
+            where[b, d] /= start[b + 1] - start[b]
+    nearest = np.empty(runs, dtype=np.int64)
+    nearest_centre(where, centre, bin_size, nearest)
+    for b in range(runs):
+        outward = 0.0
+        for d in range(dim):
+            outward += net[b, d] * normal[nearest[b], d]
+        for i in range(start[b], start[b + 1]):
+            pulled[i] = outward > 0.0
 
 
 @njit(cache=True)

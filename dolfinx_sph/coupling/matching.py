@@ -229,10 +229,10 @@ class MatchingDegreeCoupling:
         sums = np.zeros((len(size), 3))  # per facet: particles, sum of their h, touching
         if len(size) and len(xp):
             offsets, near = reach_lists(centre, reach, xp)
-            # the touch test is contact mode's (reference spacing per listed particle)
-            spacing = (self._solver.reference_spacing(near) if self.mode == "contact"
-                       else np.zeros(0))
-            kernels.facet_reach_sums(offsets, near, hp, xp, spacing, centre, radius, normal,
+            # the touch test is contact mode's (an empty m skips it)
+            m = ps.m if self.mode == "contact" else np.zeros(0)
+            kernels.facet_reach_sums(offsets, near, hp, xp, m, ps.mat,
+                                     self._solver.table.params, centre, radius, normal,
                                      CONTACT_REACH, sums)
         if self.comm.size > 1:
             self.comm.Allreduce(MPI.IN_PLACE, sums, op=MPI.SUM)
@@ -343,14 +343,14 @@ class MatchingDegreeCoupling:
             return None
         depth = KAPPA * h_mean[active]
         reach = radius[active] + depth
-        lo = (centre[active] - reach[:, None]).min(axis=0)
-        hi = (centre[active] + reach[:, None]).max(axis=0)
-        candidates = kernels.cells_in_box(solid.x, solid.cells, lo, hi)
+        candidates = kernels.cells_in_box(solid.x, solid.cells,
+                                          *kernels.spheres_box(centre, active, reach))
         cell_eps = np.zeros(len(candidates), dtype=np.int64)
         kernels.reached_cells(solid.x, solid.cells, candidates, centre[active], radius[active],
                               depth, eps[active], cell_eps)
-        levels = np.unique(cell_eps[cell_eps > 0])
-        counts = [np.count_nonzero(cell_eps == e) * int(e) ** self.dim for e in levels]
+        per_level = np.bincount(cell_eps)  # cells per eps (0: not reached)
+        levels = np.flatnonzero(per_level[1:]) + 1
+        counts = [int(per_level[e]) * int(e) ** self.dim for e in levels]
         n = int(sum(counts))
         x, v, weight = np.empty((n, self.dim)), np.empty((n, self.dim)), np.empty(n)
         cells, start = [], 0
@@ -716,9 +716,9 @@ class MatchingDegreeCoupling:
 
 
 def _pulled_out(x, force, coupling):
-    """Virtual particles of the cells that the particles pull out of the solid: the net
-    reaction on the cell's virtual particles points along the outward normal of the
-    coupling facet nearest to them.
+    """Virtual particles of the cells that the particles pull out of the solid
+    (:func:`.kernels.pulled_cells`; one compiled call, where numpy's block bookkeeping took
+    0.1 ms a step on the Hertz contact).
 
     The test is per cell, on the net force, because a cell is kept or dropped whole: a
     single virtual particle with an outward reaction (the tangential flow at a corner of
@@ -726,21 +726,11 @@ def _pulled_out(x, force, coupling):
     particles inside a block's corner cells at 3 km/s with the per-particle test).
     """
     centre, size, _, normal = coupling._geometry
-    if len(centre) == 0 or len(x) == 0:
-        return np.zeros(len(x), dtype=bool)
-    # the rows of each cell's virtual particles: the groups are blocks of whole cells
-    blocks = np.concatenate([start + N.shape[0] * np.arange(len(selected))
-                             for selected, N, _, start in coupling._groups] + [[len(x)]])
-    per_cell = np.diff(blocks)
-    net = np.empty((len(per_cell), force.shape[1]))
-    where = np.empty((len(per_cell), x.shape[1]))
-    kernels.block_sums(blocks, np.ascontiguousarray(force), net)
-    kernels.block_sums(blocks, np.ascontiguousarray(x), where)
-    where /= per_cell[:, None]
-    nearest = np.empty(len(per_cell), dtype=np.int64)
-    kernels.nearest_centre(where, centre, float(size.max()), nearest)
-    pulled = np.einsum("cd,cd->c", net, normal[nearest]) > 0.0
-    return np.repeat(pulled, per_cell)
+    pulled = np.zeros(len(x), dtype=bool)
+    if len(centre) and len(x):
+        kernels.pulled_cells(coupling._vp_cell, x, np.ascontiguousarray(force), centre,
+                             normal, float(size.max()), pulled)
+    return pulled
 
 
 def _take_mean(sources, sums, density, stress, q, blend):

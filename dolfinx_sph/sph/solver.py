@@ -127,12 +127,18 @@ def coulomb_coefficient(friction, *, allow_none=False):
     return value
 
 
+@njit(inline="always")
+def reference_spacing(m, mat, params, i, dim):
+    """(m_i / rho0_i)^(1/dim): particle i's spacing at its material's reference density,
+    m (fixed, so that a compressed particle in contact stays in contact)."""
+    return (m[i] / params[mat[i], P_RHO0]) ** (1.0 / dim)
+
+
 @njit(cache=True)
 def gate_pairs(off, ind, x, m, mat, params, face, normal, reach):
     """The pairs (i, j) of a CSR list of particles (rows) with sources (columns) whose
-    particle's height (x_i - face_j) . normal_j is below ``reach`` times its reference
-    spacing (m_i / rho0_i)^(1/dim) (:meth:`SPHSolver.reference_spacing`; fixed, so that
-    a compressed particle in contact stays), in their order. One pass: numpy's gathers,
+    particle's height (x_i - face_j) . normal_j is below ``reach`` times its
+    :func:`reference_spacing`, in their order. One pass: numpy's gathers,
     einsum and bincount took 0.18 ms a call on the Hertz contact (cProfile)."""
     dim = normal.shape[1]
     n_rows = off.shape[0] - 1
@@ -143,7 +149,7 @@ def gate_pairs(off, ind, x, m, mat, params, face, normal, reach):
         out_off[i + 1] = count
         if off[i] == off[i + 1]:
             continue  # the spacing (a power) only for particles with sources: most have none
-        limit = reach * (m[i] / params[mat[i], P_RHO0]) ** (1.0 / dim)
+        limit = reach * reference_spacing(m, mat, params, i, dim)
         for k in range(off[i], off[i + 1]):
             j = ind[k]
             height = 0.0
@@ -749,13 +755,6 @@ class SPHSolver:
         ps = self.ps
         return gate_pairs(off, ind, x, ps.m, ps.mat, self.table.params, s.face, s.normal,
                           s.reach)
-
-    def reference_spacing(self, particles):
-        """(m / rho0)^(1/dim) of the given particles: their spacing at their material's
-        reference density, m."""
-        ps = self.ps
-        return (ps.m[particles] / self.table.params[ps.mat[particles], P_RHO0]
-                ) ** (1.0 / ps.dim)
 
     def kick_drift(self, dt, *, dt_kick=None):
         """v += dt_kick a (free particles); x += dt v (+ XSPH correction); owned only.
