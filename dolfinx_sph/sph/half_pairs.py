@@ -108,6 +108,16 @@ _NO_RECORD = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0),
               np.zeros(0, dtype=np.int64))
 
 
+def rate_columns(dim):
+    """Where the material pass's sums start in a row of :attr:`ScatterBuffers.rates`:
+    (work_at, grad_at). Columns 0 and 1 hold drho and the pair work of the viscosity and
+    the artificial stress; work_at the dim (dim + 1) / 2 entries of the symmetric M_i =
+    sum_j m_j F_ij sym(vbar_j - vbar_i) (x) x_ij (the stress work is P_i : M_i); grad_at
+    the dim x dim velocity gradient, row by row (with strength only)."""
+    work_at = 2
+    return work_at, work_at + dim * (dim + 1) // 2
+
+
 class ScatterBuffers:
     """Per-chunk scatter rows of the half passes, kept between steps.
 
@@ -124,11 +134,11 @@ class ScatterBuffers:
         self.force = np.empty((n_chunks, n_total, dim))
         self.heat = np.empty((n_chunks, n_total if conduction else 0))
         self.xsph = np.empty((n_chunks, n_total if xsph else 0, dim))
-        # drho, and the pair work of the viscosity and the artificial stress
-        self.scalars = np.empty((n_chunks, n_total, 2))
-        self.grad = np.empty((n_chunks, n_total if strength else 0, dim, dim))
-        # M = sum_j m_j F_ij sym(vbar_j - vbar_i) (x) x_ij: the stress work is P_i : M_i
-        self.work = np.empty((n_chunks, n_total, dim * (dim + 1) // 2))
+        # the material pass's sums of a particle in one row (:func:`rate_columns`): a
+        # pair's updates of its neighbour's sums then touch two or three cache lines, not
+        # four to five in three arrays
+        grad_at = rate_columns(dim)[1]
+        self.rates = np.empty((n_chunks, n_total, grad_at + (dim * dim if strength else 0)))
 
     @staticmethod
     def for_pass(buffers, n_total, dim, conduction, xsph, strength):
@@ -146,6 +156,7 @@ def specialised(kind, dim):
     Returns:
         (force_pass, material_pass) njit functions.
     """
+    work_at, grad_at = rate_columns(dim)
     @njit(parallel=True, cache=True)
     def force_pass(nq, offsets, indices, bounds, x, v, m, rho, h, c, P, R, e, p,
                    alpha, beta, use_R, n_exp, inv_wdp, xsph_eps, alpha_u,
@@ -298,14 +309,14 @@ def specialised(kind, dim):
     @njit(parallel=True, cache=True, fastmath={"contract"})
     def material_pass(nq, offsets, indices, bounds, x, v, vo, m, rho, vol, h, c, P, R, p,
                       do_work, full_L, alpha, beta, use_R, n_exp, inv_wdp,
-                      work, work_dev, L, drho, volume_rate, s_buf, g_buf, w_buf,
+                      work, work_dev, L, drho, volume_rate, rates,
                       pair_j, pair_F, pair_Pi, pair_count):
         """Pair work and kinematic rates of the owned particles over a half list.
 
         As :func:`.equations.material_pass` over a particle set and itself (x, vo: the
         force pass's positions and velocities, v: after the kick; vol = m / rho),
-        overwriting work, work_dev, L (the dim x dim block, if full_L) and drho. s_buf,
-        g_buf, w_buf: a :class:`ScatterBuffers`' scalars, grad and work rows.
+        overwriting work, work_dev, L (the dim x dim block, if full_L) and drho. rates: a
+        :class:`ScatterBuffers`' rate rows.
 
         The stress work of particle i, sum_j m_j F_ij (vbar_j - vbar_i) . P_i x_ij, is
         P_i : M_i with M_i = sum_j m_j F_ij (vbar_j - vbar_i) (x) x_ij, summed per pair
@@ -322,15 +333,8 @@ def specialised(kind, dim):
         n_total = x.shape[0]
         for t in prange(n_chunks):
             for i in range(n_total):
-                for a in range(2):
-                    s_buf[t, i, a] = 0.0
-                if do_work:
-                    for a in range(w_buf.shape[2]):
-                        w_buf[t, i, a] = 0.0
-                if full_L:
-                    for a in range(dim):
-                        for b in range(dim):
-                            g_buf[t, i, a, b] = 0.0
+                for a in range(rates.shape[2]):
+                    rates[t, i, a] = 0.0
             for i in range(bounds[t], bounds[t + 1]):
                 mi = m[i]
                 rhoi = rho[i]
@@ -385,15 +389,15 @@ def specialised(kind, dim):
                     div = F * (u0 * d0 + u1 * d1 + u2 * d2)
                     if volume_rate:
                         dr -= vol_j * div
-                        s_buf[t, j, 0] -= vol_i * div
+                        rates[t, j, 0] -= vol_i * div
                     else:
                         dr -= mj * div
-                        s_buf[t, j, 0] -= mi * div
+                        rates[t, j, 0] -= mi * div
                     if full_L:
                         # (v_j - v_i) (x) x_ij F is also j's term: both factors change sign
                         e00 = F * u0 * d0
                         g00 += vol_j * e00
-                        g_buf[t, j, 0, 0] += vol_i * e00
+                        rates[t, j, grad_at] += vol_i * e00
                         if dim >= 2:
                             e01 = F * u0 * d1
                             e10 = F * u1 * d0
@@ -401,9 +405,9 @@ def specialised(kind, dim):
                             g01 += vol_j * e01
                             g10 += vol_j * e10
                             g11 += vol_j * e11
-                            g_buf[t, j, 0, 1] += vol_i * e01
-                            g_buf[t, j, 1, 0] += vol_i * e10
-                            g_buf[t, j, 1, 1] += vol_i * e11
+                            rates[t, j, grad_at + 1] += vol_i * e01
+                            rates[t, j, grad_at + dim] += vol_i * e10
+                            rates[t, j, grad_at + dim + 1] += vol_i * e11
                         if dim == 3:
                             e02 = F * u0 * d2
                             e12 = F * u1 * d2
@@ -415,11 +419,11 @@ def specialised(kind, dim):
                             g20 += vol_j * e20
                             g21 += vol_j * e21
                             g22 += vol_j * e22
-                            g_buf[t, j, 0, 2] += vol_i * e02
-                            g_buf[t, j, 1, 2] += vol_i * e12
-                            g_buf[t, j, 2, 0] += vol_i * e20
-                            g_buf[t, j, 2, 1] += vol_i * e21
-                            g_buf[t, j, 2, 2] += vol_i * e22
+                            rates[t, j, grad_at + 2] += vol_i * e02
+                            rates[t, j, grad_at + dim + 2] += vol_i * e12
+                            rates[t, j, grad_at + 2 * dim] += vol_i * e20
+                            rates[t, j, grad_at + 2 * dim + 1] += vol_i * e21
+                            rates[t, j, grad_at + 2 * dim + 2] += vol_i * e22
                     if do_work:
                         # vbar_j - vbar_i: with x_ij, j's term too
                         w0 = 0.5 * (u0 - o0)
@@ -430,15 +434,15 @@ def specialised(kind, dim):
                         c00 = w0 * d0
                         wx = c00
                         m00 += mFj * c00
-                        w_buf[t, j, 0] += mFi * c00
+                        rates[t, j, work_at] += mFi * c00
                         if dim >= 2:
                             c11 = w1 * d1
                             c01 = w0 * d1 + w1 * d0
                             wx += c11
                             m11 += mFj * c11
                             m01 += mFj * c01
-                            w_buf[t, j, 1] += mFi * c11
-                            w_buf[t, j, 2 if dim == 2 else 3] += mFi * c01
+                            rates[t, j, work_at + 1] += mFi * c11
+                            rates[t, j, work_at + (2 if dim == 2 else 3)] += mFi * c01
                         if dim == 3:
                             c22 = w2 * d2
                             c02 = w0 * d2 + w2 * d0
@@ -447,9 +451,9 @@ def specialised(kind, dim):
                             m22 += mFj * c22
                             m02 += mFj * c02
                             m12 += mFj * c12
-                            w_buf[t, j, 2] += mFi * c22
-                            w_buf[t, j, 4] += mFi * c02
-                            w_buf[t, j, 5] += mFi * c12
+                            rates[t, j, work_at + 2] += mFi * c22
+                            rates[t, j, work_at + 4] += mFi * c02
+                            rates[t, j, work_at + 5] += mFi * c12
                         if use_R or use_av:
                             wpi = 0.0
                             wpj = 0.0
@@ -463,48 +467,48 @@ def specialised(kind, dim):
                                 wpi -= 0.5 * visc * wx
                                 wpj -= 0.5 * visc * wx
                             wk += mFj * wpi
-                            s_buf[t, j, 1] += mFi * wpj
-                s_buf[t, i, 0] += dr
-                s_buf[t, i, 1] += wk
+                            rates[t, j, 1] += mFi * wpj
+                rates[t, i, 0] += dr
+                rates[t, i, 1] += wk
                 if do_work:
-                    w_buf[t, i, 0] += m00
+                    rates[t, i, work_at] += m00
                     if dim >= 2:
-                        w_buf[t, i, 1] += m11
-                        w_buf[t, i, 2 if dim == 2 else 3] += m01
+                        rates[t, i, work_at + 1] += m11
+                        rates[t, i, work_at + (2 if dim == 2 else 3)] += m01
                     if dim == 3:
-                        w_buf[t, i, 2] += m22
-                        w_buf[t, i, 4] += m02
-                        w_buf[t, i, 5] += m12
+                        rates[t, i, work_at + 2] += m22
+                        rates[t, i, work_at + 4] += m02
+                        rates[t, i, work_at + 5] += m12
                 if full_L:
-                    g_buf[t, i, 0, 0] += g00
+                    rates[t, i, grad_at] += g00
                     if dim >= 2:
-                        g_buf[t, i, 0, 1] += g01
-                        g_buf[t, i, 1, 0] += g10
-                        g_buf[t, i, 1, 1] += g11
+                        rates[t, i, grad_at + 1] += g01
+                        rates[t, i, grad_at + dim] += g10
+                        rates[t, i, grad_at + dim + 1] += g11
                     if dim == 3:
-                        g_buf[t, i, 0, 2] += g02
-                        g_buf[t, i, 1, 2] += g12
-                        g_buf[t, i, 2, 0] += g20
-                        g_buf[t, i, 2, 1] += g21
-                        g_buf[t, i, 2, 2] += g22
+                        rates[t, i, grad_at + 2] += g02
+                        rates[t, i, grad_at + dim + 2] += g12
+                        rates[t, i, grad_at + 2 * dim] += g20
+                        rates[t, i, grad_at + 2 * dim + 1] += g21
+                        rates[t, i, grad_at + 2 * dim + 2] += g22
         for i in prange(nq):
             dr = 0.0
             wk = 0.0
             for t in range(n_chunks):
-                dr += s_buf[t, i, 0]
-                wk += s_buf[t, i, 1]
+                dr += rates[t, i, 0]
+                wk += rates[t, i, 1]
             drho[i] = rho[i] * dr if volume_rate else dr
             if do_work:
                 m00 = m11 = m22 = m01 = m02 = m12 = 0.0
                 for t in range(n_chunks):
-                    m00 += w_buf[t, i, 0]
+                    m00 += rates[t, i, work_at]
                     if dim >= 2:
-                        m11 += w_buf[t, i, 1]
-                        m01 += w_buf[t, i, 2 if dim == 2 else 3]
+                        m11 += rates[t, i, work_at + 1]
+                        m01 += rates[t, i, work_at + (2 if dim == 2 else 3)]
                     if dim == 3:
-                        m22 += w_buf[t, i, 2]
-                        m02 += w_buf[t, i, 4]
-                        m12 += w_buf[t, i, 5]
+                        m22 += rates[t, i, work_at + 2]
+                        m02 += rates[t, i, work_at + 4]
+                        m12 += rates[t, i, work_at + 5]
                 # P_i : M_i over the symmetric M_i (off-diagonal entries: both terms)
                 pm = P[i, 0, 0] * m00
                 trace = m00
@@ -526,7 +530,7 @@ def specialised(kind, dim):
                     for b in range(dim):
                         s = 0.0
                         for t in range(n_chunks):
-                            s += g_buf[t, i, a, b]
+                            s += rates[t, i, grad_at + a * dim + b]
                         L[i, a, b] = s
 
     return force_pass, material_pass
@@ -563,5 +567,5 @@ def material_pass(kind, dim, nq, offsets, indices, x, v, vo, m, rho, h, c, P, R,
     specialised(kind, dim)[1](
         nq, offsets, indices, bounds, x, v, vo, m, rho, m / rho, h, c, P, R, p, do_work,
         full_L, alpha, beta, use_R, n_exp, inv_wdp, work, work_dev, L, drho, volume_rate,
-        buffers.scalars, buffers.grad, buffers.work,
+        buffers.rates,
         *(_NO_RECORD if record is None else record.arrays()))
