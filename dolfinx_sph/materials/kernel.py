@@ -7,6 +7,7 @@ See docs/architecture.md, "The material-point contract". The caller has already 
 import numpy as np
 from numba import njit, prange
 
+from .._threads import parallel_and_serial
 from .eos import eos_pressure_sound_speed
 from .failure import jc_failure_strain
 from .layout import (FAILURE_JOHNSON_COOK, FAILURE_NONE, J2_H, J2_Y0, JC_A, JC_B, JC_C,
@@ -122,5 +123,6 @@ def _update_points(params, kinds, mat, L, dt, rho, e, S, p, c, eps_p, T, damage,
                           mat, Q, Dd, St)
 
 
-update_points = njit(parallel=True)(_update_points)
-update_points_serial = njit(_update_points)
+# cached: the whole material library inlined takes seconds to compile, which every
+# process paid at its first step (the quick seed impact: 16 s of steps, 4 s cached)
+update_points, update_points_serial = parallel_and_serial(_update_points)
