@@ -62,8 +62,10 @@ BAR_LENGTH, BAR_SPEED = 0.1, 10.0
 #: HMX proxy column of the programmed-burn slab, m (tests/test_detonation.py).
 SLAB_LENGTH = 0.02
 #: The Hertz impact's runs: label in the report -> (hertz_impact's method, coupling options).
+#: "matching" is the coupling's default (contact mode: the particles' stress on the virtual
+#: particles); "matching, cells' stress" the published method's virtual stress.
 HERTZ_RUNS = {"matching": ("matching", {}),
-              "matching, particles' stress": ("matching", {"virtual_stress": "particles"}),
+              "matching, cells' stress": ("matching", {"virtual_stress": "cell"}),
               "plain hybrid": ("plain-hybrid", {}), "master-slave": ("master-slave", {}),
               "FE only (penalty contact)": ("fe-penalty", {})}
 #: Relative difference under which two methods' figures count as equal.

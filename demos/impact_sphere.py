@@ -76,9 +76,11 @@ def parse_args(argv=None):
     parser.add_argument("--t-end", type=float, default=None, help="end time, s")
     parser.add_argument("--output", default="output/impact_sphere", help="output folder")
     parser.add_argument("--quick", action="store_true", help="coarse run (CI, README)")
-    parser.add_argument("--virtual-stress", choices=("cell", "particles"), default="cell",
+    parser.add_argument("--virtual-stress", choices=("cell", "particles"), default=None,
                         help="stress on the matching and plain hybrid virtual particles "
-                             "(docs/coupling.md, \"Choices\")")
+                             "(default: the couplings' own, the particles' for the "
+                             "matching degree, the cells' for the plain hybrid; "
+                             "docs/coupling.md, \"Choices\")")
     parser.add_argument("--push-back", action="store_true",
                         help="matching and plain hybrid: move any particle found inside "
                              "a cell after a step back to the surface (the coupling's "
@@ -106,7 +108,7 @@ def parse_args(argv=None):
 class Scene:
     """The parts of one method's run and the probes that read them."""
 
-    def __init__(self, method, dim, resolution, ratio, comm, *, virtual_stress="cell",
+    def __init__(self, method, dim, resolution, ratio, comm, *, virtual_stress=None,
                  push_back=False, friction=None):
         self.method, self.dim = method, dim
         self.material = al6061_t6()

@@ -42,37 +42,37 @@ def _check(r, record_property):
 
 
 def test_matching_degree_ball_on_block(record_property):
-    """Measured (n = 12, block cells = spacing): t_c 2.0 % long, F_max 8.2 % low,
-    restitution 0.86, no particle inside a cell (n = 16 / 20: t_c 0.7 / 2.9 % short,
-    F_max 4.6 / 2.0 % low; at 20 one particle ends inside); the same on 2 ranks to
-    round-off."""
+    """The default contact (the particles' stress on the virtual particles). Measured
+    (n = 12, block cells = spacing): t_c 0.9 % long, F_max 4.4 % low, restitution 0.93,
+    no particle inside a cell, and what the virtual pairs leave in the block's cells at
+    the end is -1.0 % of the impact energy; the same on 2 ranks to round-off."""
     r = hertz_impact("matching", N_PARTICLES)
     _check(r, record_property)
+    record_property("matching_interface_heat", r["interface_heat"])
     assert r["penetrations"] == 0
     assert r["particles"] == 898
     assert np.isfinite(r["history"][1]).all()
-
-
-def test_matching_degree_with_the_particles_stress_gives_the_pair_work_back(
-        record_property):
-    """virtual_stress="particles": the virtual particles carry the touching particles'
-    stress. Measured (n = 12): t_c 0.9 % long, F_max 4.4 % low, restitution 0.93, no
-    particle inside a cell, and what the virtual pairs leave in the block's cells at the
-    end is -1.0 % of the impact energy; with the cells' stress (the test above) it is
-    14 % (docs/coupling.md, "Hertz impact")."""
-    r = hertz_impact("matching", N_PARTICLES,
-                     coupling_options={"virtual_stress": "particles"})
-    r["method"] = "matching_particles_stress"
-    _check(r, record_property)
-    record_property("matching_particles_stress_interface_heat", r["interface_heat"])
-    assert r["penetrations"] == 0
     assert abs(r["interface_heat"]) < 0.03
     assert r["restitution"] > 0.9
     assert r["t_c_error"] < 0.03 and r["F_max_error"] < 0.08
 
 
+def test_matching_degree_with_the_cells_stress(record_property):
+    """virtual_stress="cell": the virtual particles carry their cells' stress (the
+    published method; tied mode's default). Measured (n = 12): t_c 2.0 % long, F_max
+    8.2 % low, restitution 0.86, no particle inside a cell; the virtual pairs leave 14 %
+    of the impact energy in the block's cells (a cell's one stress is the mean over its
+    depth, a fraction of the contact pressure: docs/coupling.md, "Hertz impact")."""
+    r = hertz_impact("matching", N_PARTICLES, coupling_options={"virtual_stress": "cell"})
+    r["method"] = "matching_cells_stress"
+    _check(r, record_property)
+    record_property("matching_cells_stress_interface_heat", r["interface_heat"])
+    assert r["penetrations"] == 0
+
+
 def test_stiffness_hourglass_control_keeps_the_coarse_block_stiff(record_property):
-    """Block cells twice the spacing (the work-precision set-up), the particles' stress:
+    """Block cells twice the spacing (the work-precision set-up), the particles' stress
+    (the default, here named):
     the virtual particles load the block's hexahedra at sub-cell points, partly in their
     hourglass modes. The viscous control dissipated that (the block's hourglass work 11 %
     of the impact energy; t_c 1.9 % long, F_max 7.5 % low); the stiffness control

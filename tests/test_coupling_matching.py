@@ -230,14 +230,15 @@ def test_shear_pulse_crosses_the_tied_interface():
 @pytest.fixture(scope="module")
 def bar_pulses():
     """The L/dx = 1 bar of test_transmission_reflects_less_than_two_percent with a
-    compressive and a tensile pulse, tied and in contact mode, and a compressive one in
-    contact mode with the particles' stress on the virtual particles."""
+    compressive and a tensile pulse, tied and in contact mode (each mode's default
+    virtual stress: the cells' tied, the particles' in contact), and a compressive one
+    in contact mode with the cells' stress on the virtual particles."""
     pulses = {(mode, sign): transmission(1.0, side="fe", ramp=16.0, width=24, mode=mode,
                                          speed=sign)
               for mode in ("tied", "contact") for sign in (1.0, -1.0)}
-    pulses["contact-particles", 1.0] = transmission(1.0, side="fe", ramp=16.0, width=24,
-                                                    mode="contact", speed=1.0,
-                                                    virtual_stress="particles")
+    pulses["contact-cells", 1.0] = transmission(1.0, side="fe", ramp=16.0, width=24,
+                                                mode="contact", speed=1.0,
+                                                virtual_stress="cell")
     return pulses
 
 
@@ -257,17 +258,18 @@ def test_contact_interface_separates_under_tension(bar_pulses):
     from a free end (measured R = 1.013, T = 0.002).
 
     The compression's figures depend on the virtual stress (docs/coupling.md, "Flat
-    contact"). With the cells' (default) measured R = 0.037, T = 1.016: the gate leaves
-    the second particle row without virtual neighbours. With the particles' R = 0.051,
-    T = 1.052: the virtual particles take the stress of particles up to a support beyond
-    the interface, which passes the pulse as a slightly stiffer layer would."""
+    contact"). With the particles' (contact mode's default) measured R = 0.051, T =
+    1.052: the virtual particles take the stress of particles up to a support beyond the
+    interface, which passes the pulse as a slightly stiffer layer would. With the cells'
+    R = 0.037, T = 1.016: the gate leaves the second particle row without virtual
+    neighbours."""
     push, pull = bar_pulses["contact", 1.0], bar_pulses["contact", -1.0]
     tied = bar_pulses["tied", 1.0]["transmitted"]
-    assert push["transmitted"] == pytest.approx(tied, abs=0.02)
-    assert push["reflected"] <= 0.05
-    particles = bar_pulses["contact-particles", 1.0]
-    assert particles["transmitted"] == pytest.approx(tied, abs=0.05)
-    assert particles["reflected"] <= 0.06
+    assert push["transmitted"] == pytest.approx(tied, abs=0.05)
+    assert push["reflected"] <= 0.06
+    cells = bar_pulses["contact-cells", 1.0]
+    assert cells["transmitted"] == pytest.approx(tied, abs=0.02)
+    assert cells["reflected"] <= 0.05
     assert abs(pull["transmitted"]) < 0.02
     assert pull["reflected"] == pytest.approx(1.0, abs=0.05)
 
@@ -344,7 +346,7 @@ def test_separation_and_recompaction_between_two_walls():
     """A particle block between two FE blocks fixed at their outer faces, contact mode on
     both inner faces: it hits the right block, bounces off, crosses the gap and hits the
     left one. No NaN, no particle inside a cell at any step, the block's velocity reverses
-    twice (measured: 50 -> -42.4 -> 35.9 m/s), and the total energy stays within 1 % of
+    twice (measured: 50 -> -42.4 -> 36.0 m/s), and the total energy stays within 1 % of
     the initial kinetic energy (measured 0.20 %; elastic:
     what the contact takes from the block's motion, 28 % at the first hit (rebound at
     42.4 m/s), goes into the bodies' vibrations and stays in the total)."""

@@ -128,11 +128,12 @@ def test_seed_scenes_matching_never_penetrates(quick_report):
 def test_hertz_every_method_and_the_matching_bound(quick_report):
     """Every method makes contact and rebounds; at the finest quick resolution (12 across,
     block cells twice the spacing) the matching-degree ball's contact time and peak force
-    are within 20 % of Hertz (measured 7.5 % and 15.3 %; at cells of the spacing 3.0 % and
-    11 %, tests/test_coupling_hertz.py) with no particle inside a cell."""
+    (contact mode's default, the particles' stress) are within 20 % of Hertz (measured
+    1.9 % and 7.5 %; with the cells' stress 6.8 % and 15 %) with no particle inside a cell
+    at any resolution (measured: none at 4, 8 and 12 across)."""
     _, figures = quick_report
     rows = _rows(figures, "hertz")
-    assert {"matching", "matching, particles' stress", "plain hybrid", "master-slave",
+    assert {"matching", "matching, cells' stress", "plain hybrid", "master-slave",
             "FE only (penalty contact)"} <= {r["method"] for r in rows}
     for r in rows:
         assert 0.0 < r["t_c_us"] < 60.0

@@ -117,16 +117,19 @@ class MatchingDegreeCoupling:
             and mass; "particles": the kernel-weighted mean density of the real particles
             around it, with mass = that density x its sub-cell volume (needed when the
             particles are much lighter than the solid: gases, detonation products).
-        virtual_stress: "cell" (default): a virtual particle carries its cell's stress
-            (the published method); "particles": the kernel-weighted mean stress of the
-            real particles around it, plus its cell's bulk viscosity, taking over from the
-            cell's over :data:`BLEND_TRANSITS` wave transits of a newly active cell. For
-            elastic contact of curved bodies (Hertz): a cell's one stress is the mean over
-            its depth, under a contact patch a few cells wide a fraction of the contact
-            pressure, and the touching particles then sink into the virtual layer and the
-            pairs' work on the virtual side is not given back. It costs a flat pulse
-            through a touching contact 1.5 % more reflection, and a 500 m/s impact in 3-D
-            a rougher contact force (docs/coupling.md, "Choices").
+        virtual_stress: "cell": a virtual particle carries its cell's stress (the
+            published method); "particles": the kernel-weighted mean stress of the real
+            particles around it, plus its cell's bulk viscosity, taking over from the
+            cell's over :data:`BLEND_TRANSITS` wave transits of a newly active cell. None
+            (default): "particles" in contact mode (:attr:`contact_stress`), "cell" tied.
+            In contact a cell's one stress is the mean over its depth: under a contact
+            patch a few cells wide (a curved body, a crater) a fraction of the contact
+            pressure, so the touching particles sink into the virtual layer and the
+            pairs' work on the virtual side is not given back (Hertz: a quarter of the
+            impact energy, the contact 3.3 % short at 20 across against 0.9 %). The
+            particles' stress costs a flat pulse through a touching contact 1.4 % more
+            reflection, and a coarse impact a rougher contact force (docs/coupling.md,
+            "Choices"). Tied, the cells' stress carries the FE side's stress across.
 
     Raises:
         ValueError: on bad options or tags, or when particles start inside FE cells.
@@ -140,19 +143,23 @@ class MatchingDegreeCoupling:
     #: Where the reactions reach the mesh: "surface" (transfer points on the facets) or
     #: "volume" (N^T at the virtual particles).
     transfer = "surface"
+    #: The virtual stress of contact mode when ``virtual_stress`` is None.
+    contact_stress = "particles"
 
     def __init__(self, solid, particles, facet_tags, tags, *, k=1.5, beta=1.0, mode="tied",
                  friction=None, count_penetrations=False, push_back=False, transfer=None,
-                 virtual_density="cell", virtual_stress="cell"):
+                 virtual_density="cell", virtual_stress=None):
         _check_options(k, beta, mode, friction)
         if virtual_density not in VIRTUAL_DENSITIES:
             raise ValueError(f"virtual_density = {virtual_density!r} is not one of "
                              f"{VIRTUAL_DENSITIES}: pass 'cell' (default) or 'particles' "
                              "(for gases or detonation products against a dense solid)")
+        if virtual_stress is None:
+            virtual_stress = self.contact_stress if mode == "contact" else "cell"
         if virtual_stress not in VIRTUAL_STRESSES:
             raise ValueError(f"virtual_stress = {virtual_stress!r} is not one of "
-                             f"{VIRTUAL_STRESSES}: pass 'cell' (default) or 'particles' "
-                             "(elastic contact of curved bodies)")
+                             f"{VIRTUAL_STRESSES}: pass 'cell', 'particles' or None (the "
+                             "default: 'particles' in contact mode, 'cell' tied)")
         self.virtual_density = virtual_density
         self.virtual_stress = virtual_stress
         # with the particles' density the virtual volumes m / rho are not the cells' (a gas
@@ -849,3 +856,4 @@ class PlainHybridCoupling(MatchingDegreeCoupling):
 
     fixed_eps = 1
     consistent = False  # the original method
+    contact_stress = "cell"  # the original method

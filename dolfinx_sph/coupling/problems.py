@@ -114,7 +114,7 @@ def _pulse(t, ramp, hold):
 def transmission_bar(ratio, *, side="fe", coupling="matching", dx=1.0e-3, speed=1.0,
                      k=1.5, beta=1.0, eta=1.3, reference=None, dt=None, width=8,
                      ramp=RAMP, hold=HOLD, transfer=None, mode="tied", wave="p",
-                     band=None, viscosity=None, virtual_stress="cell", comm=MPI.COMM_WORLD):
+                     band=None, viscosity=None, virtual_stress=None, comm=MPI.COMM_WORLD):
     """Run the bar and measure the interface reflection and transmission.
 
     Args:
@@ -499,7 +499,7 @@ def hertz_impact(method, n, *, speed=HERTZ_SPEED, radius=HERTZ_RADIUS, ratio=1.0
         comm: communicator (on several ranks the particles are a DistributedSPH).
         distributed: see :func:`particle_solver`.
         coupling_options: keyword options of the matching or plain hybrid coupling (e.g.
-            ``{"virtual_stress": "particles"}``).
+            ``{"virtual_stress": "cell"}``).
         probe: called as probe(simulation, couplings, energy) after every step, with the
             step's ``Simulation.energy()`` (its time is left out of wall_time), e.g.
             benchmarks/hertz_contact.py's energy account.
