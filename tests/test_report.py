@@ -159,7 +159,7 @@ def test_coupling_accuracy_quick(tmp_path):
         by = {r["method"]: float(r["reflected"]) for r in rows if r["resolution"] == ramp}
         assert by["matching"] < by["plain hybrid"]
     hertz = summary["coupling_hertz"]
-    assert set(hertz) == {"matching", "matching, particles' stress", "plain hybrid",
+    assert set(hertz) == {"matching", "matching, cells' stress", "plain hybrid",
                           "master-slave", "FE only (penalty contact)"}
     assert all(math.isfinite(m["t_c_error"]) for m in hertz.values())
     # the virtual-particle couplings' pair passes run in the SPH stage and count in the
