@@ -127,9 +127,9 @@ class MatchingDegreeCoupling:
             pressure, so the touching particles sink into the virtual layer and the
             pairs' work on the virtual side is not given back (Hertz: a quarter of the
             impact energy, the contact 3.3 % short at 20 across against 0.9 %). The
-            particles' stress costs a flat pulse through a touching contact 1.4 % more
-            reflection, and a coarse impact a rougher contact force (docs/coupling.md,
-            "Choices"). Tied, the cells' stress carries the FE side's stress across.
+            particles' stress costs a flat pulse through a touching contact more
+            reflection (R 5.1 % against 3.7 %), and a coarse impact a rougher contact
+            force (docs/coupling.md, "Choices"). Tied, the cells' stress carries the FE side's stress across.
 
     Raises:
         ValueError: on bad options or tags, or when particles start inside FE cells.

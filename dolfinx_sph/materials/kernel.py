@@ -124,5 +124,6 @@ def _update_points(params, kinds, mat, L, dt, rho, e, S, p, c, eps_p, T, damage,
 
 
 # cached: the whole material library inlined takes seconds to compile, which every
-# process paid at its first step (the quick seed impact: 16 s of steps, 4 s cached)
+# process paid at its first step (the quick 2-D seed impact's matching run: 16.9 s of
+# steps, 3.0 s cached; docs/materials.md)
 update_points, update_points_serial = parallel_and_serial(_update_points)

@@ -157,6 +157,7 @@ def specialised(kind, dim):
         (force_pass, material_pass) njit functions.
     """
     work_at, grad_at = rate_columns(dim)
+
     @njit(parallel=True, cache=True)
     def force_pass(nq, offsets, indices, bounds, x, v, m, rho, h, c, P, R, e, p,
                    alpha, beta, use_R, n_exp, inv_wdp, xsph_eps, alpha_u,
