@@ -42,10 +42,11 @@ def _check(r, record_property):
 
 
 def test_matching_degree_ball_on_block(record_property):
-    """The default contact (the particles' stress on the virtual particles). Measured
-    (n = 12, block cells = spacing): t_c 0.9 % long, F_max 4.4 % low, restitution 0.93,
-    no particle inside a cell, and what the virtual pairs leave in the block's cells at
-    the end is -1.0 % of the impact energy; the same on 2 ranks to round-off."""
+    """The default contact (the particles' stress on the virtual particles, the volume
+    transfer). Measured (n = 12, block cells = spacing): t_c error 0.5 %, F_max error
+    3.3 %, restitution 0.93, no particle inside a cell, and what the virtual pairs leave
+    in the block's cells at the end is -1.2 % of the impact energy; the same on 2 ranks to
+    round-off."""
     r = hertz_impact("matching", N_PARTICLES)
     _check(r, record_property)
     record_property("matching_interface_heat", r["interface_heat"])
@@ -70,17 +71,34 @@ def test_matching_degree_with_the_cells_stress(record_property):
     assert r["penetrations"] == 0
 
 
+def test_coarse_block_takes_the_contact_in_its_linear_modes(record_property):
+    """Block cells twice the spacing (the work-precision set-up), the defaults: the
+    reactions reach the hexahedra through the virtual particles' own weights, the linear
+    part of Q1, so none of the load goes into the cells' hourglass modes. Measured: t_c
+    0.9 % long, F_max 3.7 % low, restitution 0.92. With the surface transfer the face
+    nodes alone take the contact patch's uneven sub-cell loads: the block's viscous
+    hourglass control dissipates 11 % of the impact energy, t_c 1.9 % long, F_max 7.5 %
+    low (benchmarks/hertz_contact.py)."""
+    r = hertz_impact("matching", N_PARTICLES, ratio=2.0)
+    r["method"] = "matching_coarse_block"
+    _check(r, record_property)
+    assert r["t_c_error"] < 0.03 and r["F_max_error"] < 0.05
+    assert r["restitution"] > 0.9
+    assert r["penetrations"] == 0
+    surface = hertz_impact("matching", N_PARTICLES, ratio=2.0,
+                           coupling_options={"transfer": "surface"})
+    assert surface["F_max_error"] > r["F_max_error"] + 0.02
+
+
 def test_stiffness_hourglass_control_keeps_the_coarse_block_stiff(record_property):
-    """Block cells twice the spacing (the work-precision set-up), the particles' stress
-    (the default, here named):
-    the virtual particles load the block's hexahedra at sub-cell points, partly in their
-    hourglass modes. The viscous control dissipated that (the block's hourglass work 11 %
-    of the impact energy; t_c 1.9 % long, F_max 7.5 % low); the stiffness control
+    """Block cells twice the spacing, the particles' stress with the surface transfer,
+    whose face-node loads the hexahedra take partly in their hourglass modes: the viscous
+    control dissipates that (t_c 1.9 % long, F_max 7.5 % low); the stiffness control
     (hourglass_stiffness 0.1 in place of it) stores it. Measured: t_c 1.2 % short, F_max
     2.5 % low, restitution 0.93, total energy kept to 2e-4."""
     r = hertz_impact("matching", N_PARTICLES, ratio=2.0, hourglass=0.0,
                      hourglass_stiffness=0.1,
-                     coupling_options={"virtual_stress": "particles"})
+                     coupling_options={"virtual_stress": "particles", "transfer": "surface"})
     r["method"] = "matching_stiffness_hourglass"
     _check(r, record_property)
     assert r["t_c_error"] < 0.03 and r["F_max_error"] < 0.05

@@ -53,6 +53,43 @@ def test_subcells_partition_the_cell(cell, eps):
     assert np.allclose(N.mean(axis=0), 1.0 / N.shape[1], atol=1e-14)
 
 
+@pytest.mark.parametrize("cell", ["quadrilateral", "hexahedron"])
+@pytest.mark.parametrize("eps", [1, 2, 3])
+def test_virtual_particles_follow_the_linear_field_of_their_cell(cell, eps):
+    """The interpolation weights of quads and hexes: a virtual particle of a distorted cell
+    moves exactly with any affine motion of the nodes (position and velocity), its
+    reaction N^T f has no part in the cell's hourglass modes, and from eps = 2 on the
+    weights differ from Q1's (they drop its hourglass terms; eps = 1 is the centroid)."""
+    from dolfinx_sph.coupling import kernels
+    from dolfinx_sph.coupling.subcells import _tensor_centroids, shape_functions
+    from dolfinx_sph.fe.kernels import hourglass_base_vectors
+
+    rng = np.random.default_rng(7)
+    tdim = 2 if cell == "quadrilateral" else 3
+    nv = 2**tdim
+    N, dN = subcell_table(cell, eps)
+    corners = np.array([[(a >> d) & 1 for d in range(tdim)] for a in range(nv)], float)
+    X = (corners + 0.2 * rng.uniform(-1.0, 1.0, (nv, tdim))).reshape(-1, tdim)
+    A, c = np.eye(tdim) + 0.3 * rng.standard_normal((tdim, tdim)), rng.standard_normal(tdim)
+    A_rate, c_rate = rng.standard_normal((tdim, tdim)), rng.standard_normal(tdim)
+    x, v = X @ A.T + c, X @ A_rate.T + c_rate
+    cells = np.arange(nv, dtype=np.int32)[None, :]
+    ns = N.shape[0]
+    X_vp, x_vp, v_vp = np.empty((ns, tdim)), np.empty((ns, tdim)), np.empty((ns, tdim))
+    one = np.zeros(1, dtype=np.int64)
+    kernels.virtual_kinematics(X, v, cells, one, N, dN, False, X_vp, v_vp, np.zeros(0), 0)
+    kernels.virtual_kinematics(x, v, cells, one, N, dN, False, x_vp, v_vp, np.zeros(0), 0)
+    assert np.allclose(x_vp, X_vp @ A.T + c, rtol=0.0, atol=1e-13)
+    assert np.allclose(v_vp, X_vp @ A_rate.T + c_rate, rtol=0.0, atol=1e-13)
+    force = rng.standard_normal((ns, tdim))
+    f_nodes = np.zeros((nv, tdim))
+    kernels.spread_forces(cells, one, N, force, 0, f_nodes)
+    assert np.allclose(f_nodes.sum(axis=0), force.sum(axis=0), rtol=1e-14, atol=1e-14)
+    assert np.abs(hourglass_base_vectors(cell) @ f_nodes).max() < 1e-13
+    Q1, _ = shape_functions(cell, _tensor_centroids(tdim, eps))
+    assert (np.abs(Q1 - N).max() > 0.05) == (eps > 1)
+
+
 @pytest.mark.parametrize("transfer", ["surface", "volume"])
 @pytest.mark.parametrize("cls", [MatchingDegreeCoupling, PlainHybridCoupling])
 def test_power_and_momentum_of_a_free_collision(cls, transfer):
@@ -258,11 +295,11 @@ def test_contact_interface_separates_under_tension(bar_pulses):
     from a free end (measured R = 1.013, T = 0.002).
 
     The compression's figures depend on the virtual stress (docs/coupling.md, "Flat
-    contact"). With the particles' (contact mode's default) measured R = 0.051, T =
-    1.052: the virtual particles take the stress of particles up to a support beyond the
-    interface, which passes the pulse as a slightly stiffer layer would. With the cells'
-    R = 0.037, T = 1.016: the gate leaves the second particle row without virtual
-    neighbours."""
+    contact"). With the particles' (contact mode's default, and its volume transfer)
+    measured R = 0.036, T = 1.055: the virtual particles take the stress of particles up
+    to a support beyond the interface, which passes the pulse as a slightly stiffer layer
+    would. With the cells' (and the surface transfer) R = 0.037, T = 1.016: the gate
+    leaves the second particle row without virtual neighbours."""
     push, pull = bar_pulses["contact", 1.0], bar_pulses["contact", -1.0]
     tied = bar_pulses["tied", 1.0]["transmitted"]
     assert push["transmitted"] == pytest.approx(tied, abs=0.05)

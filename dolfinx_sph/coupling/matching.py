@@ -62,7 +62,8 @@ _SOURCE_FIELDS = ("x", "v", "m", "rho", "h", "c", "p", "S")
 def _check_transfer(transfer):
     if transfer not in TRANSFERS:
         raise ValueError(f"transfer = {transfer!r} is not one of {TRANSFERS}: pass "
-                         "transfer='surface' (default) or transfer='volume'")
+                         "transfer='surface', 'volume' or None (the default: 'surface' "
+                         "with the cells' virtual stress, 'volume' with the particles')")
 
 
 def _check_options(k, beta, mode, friction):
@@ -107,12 +108,20 @@ class MatchingDegreeCoupling:
             particle out: a face folded into a sharp corner (the crater lip of the seed
             impact, docs/impact_sphere.md). Costs one point-in-cell test of the particles
             over the mesh per step.
-        transfer: "surface" (default): each virtual particle's reaction reaches the mesh at
-            its projection on the nearest active coupling facet (facet shape functions),
-            so a uniform stress is an equilibrium of the coupled FE nodes; "volume": at the
-            virtual particle itself (N^T f, exactly the power of the virtual particles,
-            but the force is spread over a kernel depth of the FE: reflections of 5-15 %,
-            docs/coupling.md).
+        transfer: "surface": each virtual particle's reaction reaches the mesh at its
+            projection on the nearest active coupling facet (facet shape functions), so a
+            uniform stress is an equilibrium of the coupled FE nodes; "volume": at the
+            virtual particle itself (N^T f with the weights that move it, exactly the
+            power of the virtual particles). None (default): the transfer that goes with
+            the virtual stress, "surface" with the cells' and "volume" with the particles'
+            (so "surface" tied, "volume" in contact mode). With the cells' stress the
+            volume transfer reflects more (a flat pulse through a touching contact: R 8.5
+            against 3.7 %; tied: 5-15 %); with the particles' it reflects less (R 3.6
+            against 5.1 %; tied 1.4 against 2.9 %), and the surface transfer puts a contact
+            patch's uneven sub-cell loads on the face nodes alone, which the hexahedra take
+            partly in their hourglass modes (Hertz at 12 across, cells twice the spacing:
+            t_c / F_max errors 1.9 / 7.5 % against 0.9 / 3.7 %; docs/coupling.md, "Force
+            transfer").
         virtual_density: "cell" (default): a virtual particle carries its cell's density
             and mass; "particles": the kernel-weighted mean density of the real particles
             around it, with mass = that density x its sub-cell volume (needed when the
@@ -140,9 +149,6 @@ class MatchingDegreeCoupling:
     #: Scale the interface particles' virtual pairs so that their kernel sums stay
     #: consistent (Sources(consistent=True); docs/coupling.md).
     consistent = True
-    #: Where the reactions reach the mesh: "surface" (transfer points on the facets) or
-    #: "volume" (N^T at the virtual particles).
-    transfer = "surface"
     #: The virtual stress of contact mode when ``virtual_stress`` is None.
     contact_stress = "particles"
 
@@ -166,9 +172,12 @@ class MatchingDegreeCoupling:
         # against steel: rho_steel / rho_gas times larger), so their kernel sums say
         # nothing about the interface's consistency: the factor would only weaken it
         self.consistent = self.consistent and virtual_density == "cell"
-        if transfer is not None:
-            _check_transfer(transfer)
-            self.transfer = transfer
+        if transfer is None:
+            transfer = "volume" if virtual_stress == "particles" else "surface"
+        _check_transfer(transfer)
+        #: Where the reactions reach the mesh: "surface" (transfer points on the facets)
+        #: or "volume" (N^T at the virtual particles).
+        self.transfer = transfer
         self.solid = solid
         self.particles = particles
         self._solver = getattr(particles, "solver", particles)

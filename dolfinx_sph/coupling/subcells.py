@@ -1,16 +1,24 @@
-"""Equal sub-cells of the reference cell and the P1/Q1 shape functions at their centroids.
+"""Equal sub-cells of the reference cell and the interpolation weights at their centroids.
 
 A cell split with degree eps has eps^d sub-cells: a tensor split for quadrilaterals and
 hexahedra, and for triangles and tetrahedra the Freudenthal (Kuhn) split of the scaled
 simplex, whose eps^d sub-simplices all have the same volume. Only the reference centroids
 matter here (one virtual particle per sub-cell); they depend on the cell type and eps only,
 so they are computed once per eps and cached.
+
+The weights that move a virtual particle with its cell's nodes (and take its reaction back
+to them) are the P1 shape functions on simplices and, on quadrilaterals and hexahedra, the
+linear part of the Q1 ones (:func:`linear_weights`): the one-point integrated cell carries
+only its linear velocity field, and a load with a part in its hourglass modes feeds only
+the hourglass control (docs/coupling.md, "Choices": interpolation weights).
 """
 
 import functools
 import itertools
 
 import numpy as np
+
+from dolfinx_sph.fe.kernels import vertex_signs
 
 _TDIM = {"triangle": 2, "quadrilateral": 2, "tetrahedron": 3, "hexahedron": 3}
 
@@ -75,15 +83,36 @@ def shape_functions(cell_name, xi):
     return N, dN
 
 
+def linear_weights(xi):
+    """The linear part of the Q1 shape functions at xi (n, tdim) in [0, 1]^tdim, (n, 2^tdim).
+
+    N_a = prod_d (1/2 + s_ad (xi_d - 1/2)) with the signs s_ad = +-1 of vertex a expands
+    into 1/nv + (2/nv) sum_d s_ad (xi_d - 1/2) plus products of two or more (xi_d - 1/2),
+    which are the hourglass patterns (s_ad s_ae, ...): the weights keep the first two
+    terms. They sum to one and reproduce every affine motion of the nodes (the point
+    sum_a phi_a x_a and its velocity sum_a phi_a v_a follow it exactly, also in distorted
+    cells), and their transpose gives a nodal load orthogonal to the hourglass base
+    vectors, so the cell's hourglass control does not take it. They may be negative
+    towards the corners (down to 1/nv - tdim/nv), like any linear interpolation.
+    """
+    nv = 2 ** xi.shape[1]
+    return 1.0 / nv + (2.0 / nv) * (xi - 0.5) @ vertex_signs(xi.shape[1]).T
+
+
 @functools.lru_cache(maxsize=None)
 def subcell_table(cell_name, eps):
-    """(N, dN) at the centroids of the eps^d sub-cells, read-only arrays (cached per eps)."""
+    """(N, dN) at the centroids of the eps^d sub-cells, read-only arrays (cached per eps):
+    N (ns, nv) the interpolation weights (P1 on simplices, :func:`linear_weights` on
+    quadrilaterals and hexahedra) and dN (ns, nv, tdim) the P1/Q1 reference gradients
+    (the sub-cells' volume shares |det J| use the cell's true geometry)."""
     tdim = _TDIM[cell_name]
     if is_simplex(cell_name):
         xi = _simplex_centroids(tdim, eps)
     else:
         xi = _tensor_centroids(tdim, eps)
     N, dN = shape_functions(cell_name, xi)
+    if not is_simplex(cell_name):
+        N = linear_weights(xi)
     N.setflags(write=False)
     dN.setflags(write=False)
     return N, dN

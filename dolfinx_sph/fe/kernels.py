@@ -49,6 +49,13 @@ def reference_volume(cell_name):
             "quadrilateral": 1.0, "hexahedron": 1.0}[cell_name]
 
 
+def vertex_signs(tdim):
+    """(2^tdim, tdim): the +-1 reference coordinates of the vertices of a quadrilateral or
+    hexahedron in DOLFINx's order (vertex a at the reference point given by the bits of a)."""
+    return np.array([[2.0 * ((a >> d) & 1) - 1.0 for d in range(tdim)]
+                     for a in range(2**tdim)])
+
+
 def hourglass_base_vectors(cell_name):
     """Flanagan-Belytschko hourglass base vectors, shape (num_modes, num_vertices).
 
@@ -61,7 +68,7 @@ def hourglass_base_vectors(cell_name):
         tdim = 3
     else:
         return np.zeros((0, 0))
-    signs = np.array([[2.0 * ((a >> d) & 1) - 1.0 for d in range(tdim)] for a in range(2**tdim)])
+    signs = vertex_signs(tdim)
     if tdim == 2:
         return (signs[:, 0] * signs[:, 1])[None, :].copy()
     return np.array([signs[:, 0] * signs[:, 1], signs[:, 1] * signs[:, 2],
