@@ -75,7 +75,7 @@ def test_coarse_block_takes_the_contact_in_its_linear_modes(record_property):
     """Block cells twice the spacing (the work-precision set-up), the defaults: the
     reactions reach the hexahedra through the virtual particles' own weights, the linear
     part of Q1, so none of the load goes into the cells' hourglass modes. Measured: t_c
-    0.9 % long, F_max 3.7 % low, restitution 0.92. With the surface transfer the face
+    0.9 % short, F_max 3.7 % low, restitution 0.92. With the surface transfer the face
     nodes alone take the contact patch's uneven sub-cell loads: the block's viscous
     hourglass control dissipates 11 % of the impact energy, t_c 1.9 % long, F_max 7.5 %
     low (benchmarks/hertz_contact.py)."""
