@@ -57,10 +57,15 @@ class _Killed(Exception):
 def test_detonation_cylinder_resumes_from_its_checkpoint(tmp_path, monkeypatch):
     """The quick run stopped by --stop-after, resumed, killed 15 steps after its last
     checkpoint and resumed again ends where the uninterrupted run ends: the same number
-    of steps, the walls' velocities and positions to 1e-9 relative (the neighbour list is
-    built anew at each restart: round-off), every history row once (its times to 1e-12
-    relative, its energy account to 1e-9 of the charge's energy) and every output instant
-    once in the XDMF and particle series."""
+    of steps, the walls' velocities and positions to 1e-5 relative, every history row
+    once (its times to 1e-7 relative, its energy account to 1e-5 of the charge's energy)
+    and every output instant once in the XDMF and particle series. Not to round-off: the neighbour list is built anew at
+    each restart, and the round-off of its new summation order can move a discrete event
+    of the coupling by a step (a virtual particle's nearest facet changing hands as the
+    shell moves). Measured, stopped at step 40 and resumed: the history the same to 1e-16
+    up to step 63, then at step 64 one such event: v_quarter 2.6e-7 relative, the times
+    1.9e-9, the kinetic energies 2.2e-7 of the charge's energy. A state the checkpoint
+    lost would show far above these bounds."""
     demo = load_script("demos", "detonation_cylinder")
     straight = demo.main(["--quick", "--output", str(tmp_path / "straight")])
     out = str(tmp_path / "parts")
@@ -80,20 +85,20 @@ def test_detonation_cylinder_resumes_from_its_checkpoint(tmp_path, monkeypatch):
     resumed = demo.main(["--quick", "--output", out, "--resume"])
     assert resumed["steps"] == straight["steps"]
     for name in ("v_mid", "v_quarter", "x_mid", "x_quarter", "energy_error"):
-        assert resumed[name] == pytest.approx(straight[name], rel=1e-9, abs=1e-12), name
+        assert resumed[name] == pytest.approx(straight[name], rel=1e-5, abs=1e-12), name
     assert resumed["crossings"] == straight["crossings"] == 0
     history = [np.genfromtxt(os.path.join(folder, "history.csv"), delimiter=",", names=True)
                for folder in (str(tmp_path / "straight"), out)]
     assert len(history[0]) == len(history[1]) == straight["steps"] + 1
-    assert np.allclose(history[1]["t"], history[0]["t"], rtol=1e-12, atol=0.0)
+    assert np.allclose(history[1]["t"], history[0]["t"], rtol=1e-7, atol=0.0)
     scale = history[0]["energy_total"][0]
     for name in ("energy_total", "fe_kinetic", "sph_kinetic", "sph_internal"):
-        assert np.abs(history[1][name] - history[0][name]).max() <= 1e-9 * scale, name
+        assert np.abs(history[1][name] - history[0][name]).max() <= 1e-5 * scale, name
     for series, pattern in (("shell.xdmf", r'Time Value="([^"]+)"'),
                             ("particles.pvd", r'timestep="([^"]+)"')):
         times = [np.array(re.findall(pattern, open(os.path.join(folder, series)).read()),
                           dtype=float) for folder in (str(tmp_path / "straight"), out)]
-        assert len(times[1]) == len(times[0]) and np.allclose(times[1], times[0], rtol=1e-9)
+        assert len(times[1]) == len(times[0]) and np.allclose(times[1], times[0], rtol=1e-7)
 
 
 @pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="the FE-SPH coupling is serial so far")
