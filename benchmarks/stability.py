@@ -13,7 +13,8 @@ time. The sweeps are:
 - friction: an oblique impact (Al 6061-T6, 1 km/s onto the face and 1 km/s along it) with
   the contact's Coulomb coefficient from 0 (frictionless) to 1;
 - special: a mesh with folded cells (interior nodes moved by up to 1.2 cells; expected:
-  refused before the first step with a one-line message), a one-element-thick plate, strongly distorted cells (interior nodes moved by up
+  refused before the first step with a one-line message), a one-element-thick plate, strongly
+  distorted cells (interior nodes moved by up
   to 0.3 cells), particles overhanging the free edge of the face, a hot gas on the face
   expanding into vacuum (virtual particles at the gas's density; the outer particles fly
   apart and keep the continuity density they had when they lost their neighbours, the
@@ -308,8 +309,10 @@ def main(argv=None):
         for value in matrix[sweep]:
             row = run_cell(sweep, value, quick=args.quick)
             rows.append(row)
+            energy = (row['energy_error'] if row['energy_error'] is None
+                      else round(100 * row['energy_error'], 3))
             print(f"{sweep:10s} {_label(value):>11s}  {'pass' if row['passed'] else 'FAIL'}  "
-                  f"energy {row['energy_error'] if row['energy_error'] is None else round(100 * row['energy_error'], 3)} %  "
+                  f"energy {energy} %  "
                   f"penetrations {row['penetrations']}  steps {row['steps']}  "
                   f"{row['wall_time']:.1f} s  {row['stopped'] or ''}", flush=True)
     wall = time.perf_counter() - start

@@ -120,7 +120,8 @@ def create_mesh(comm, cells, x, cell_type):
         return dolfinx.mesh.create_mesh(comm, cells, x, element)
     import ufl
     cell = ufl.Cell(name, geometric_dimension=gdim)
-    return dolfinx.mesh.create_mesh(comm, cells, x, ufl.Mesh(ufl.VectorElement("Lagrange", cell, 1)))
+    return dolfinx.mesh.create_mesh(comm, cells, x,
+                                    ufl.Mesh(ufl.VectorElement("Lagrange", cell, 1)))
 
 
 def eval_expression(expression, mesh, cells):

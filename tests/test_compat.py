@@ -198,7 +198,8 @@ def test_create_mesh_from_arrays(cell_type):
     X, Y = np.meshgrid(xs, xs)
     x = np.c_[X.ravel(), Y.ravel()]
     idx = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
-    quads = np.c_[idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel()]
+    quads = np.c_[idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, :-1].ravel(),
+                  idx[1:, 1:].ravel()]
     cells = quads if name == "quadrilateral" else np.r_[quads[:, [0, 1, 2]], quads[:, [1, 3, 2]]]
     ncells = len(cells)
     if comm.rank != 0:
@@ -216,7 +217,8 @@ def test_eval_expression_divergence(mesh):
     V = _compat.vector_function_space(mesh)
     u = dolfinx.fem.Function(V)
     u.interpolate(lambda x: np.vstack([x[0], 2.0 * x[1]]))      # div u = 3
-    centre = [1 / 3, 1 / 3] if mesh.topology.cell_type == dolfinx.mesh.CellType.triangle else [0.5, 0.5]
+    triangle = mesh.topology.cell_type == dolfinx.mesh.CellType.triangle
+    centre = [1 / 3, 1 / 3] if triangle else [0.5, 0.5]
     expr = dolfinx.fem.Expression(ufl.div(u), np.array([centre]))
     cells = np.arange(_num_owned_cells(mesh), dtype=np.int32)
     values = _compat.eval_expression(expr, mesh, cells)

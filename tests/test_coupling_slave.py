@@ -238,7 +238,8 @@ def two_bars(length, cells, width_cells, comm=MPI.COMM_WORLD):
     tdim = mesh.topology.dim
     mesh.topology.create_connectivity(tdim - 1, tdim)
     # which bar a facet at x = L belongs to: the side its cell lies on
-    tags = tag_boundary_facets(mesh, {1: lambda x: np.isclose(x[0], length), 3: lambda x: np.isclose(x[1], 0.0)
+    tags = tag_boundary_facets(mesh, {1: lambda x: np.isclose(x[0], length),
+                                      3: lambda x: np.isclose(x[1], 0.0)
                                       | np.isclose(x[1], width)})
     f2c = mesh.topology.connectivity(tdim - 1, tdim)
     centres = dolfinx.mesh.compute_midpoints(mesh, tdim, np.arange(

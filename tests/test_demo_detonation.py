@@ -62,7 +62,8 @@ def test_detonation_cylinder_resumes_from_its_checkpoint(tmp_path, monkeypatch):
     and every output instant once in the XDMF and particle series. Not to round-off:
     the neighbour list is built anew at each restart, and the round-off of its new
     summation order can move a discrete event of the coupling by a step (a virtual
-    particle's nearest facet changing hands as the shell moves). Measured, stopped at step 40 and resumed: the history the same to 1e-16
+    particle's nearest facet changing hands as the shell moves). Measured, stopped at step 40 and
+    resumed: the history the same to 1e-16
     up to step 63, then at step 64 one such event: v_quarter 2.6e-7 relative, the times
     1.9e-9, the kinetic energies 2.2e-7 of the charge's energy. A state the checkpoint
     lost would show far above these bounds."""

@@ -357,8 +357,10 @@ def test_stiffness_hourglass_control_at_its_cap_keeps_the_step_stable(
                           if stiffness == "cap" else stiffness)
     solid.v[:] = 1e-3 * np.random.default_rng(2).standard_normal(solid.v.shape)
     total = []
-    Simulation(solid=solid, cfl=0.9).run(1000 * h / p_wave_speed(nu), callback=lambda s: total.append(
-        s.solid.energy["kinetic"] + s.solid.energy["internal"] + s.solid.energy["hourglass"]))
+    Simulation(solid=solid, cfl=0.9).run(
+        1000 * h / p_wave_speed(nu), callback=lambda s: total.append(
+            s.solid.energy["kinetic"] + s.solid.energy["internal"]
+            + s.solid.energy["hourglass"]))
     total = np.array(total) / total[0]
     tenth = len(total) // 10
     record_property("wobble", total.max() - 1.0)

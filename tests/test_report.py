@@ -12,8 +12,8 @@ from mpi4py import MPI
 
 from scripts import load_script
 
-CASES = ("fe_bar", "sod", "noh", "rings", "transmission", "slab", "gurney", "hertz", "impact_sphere",
-         "detonation_cylinder")
+CASES = ("fe_bar", "sod", "noh", "rings", "transmission", "slab", "gurney", "hertz",
+         "impact_sphere", "detonation_cylinder")
 
 pytestmark = pytest.mark.skipif(MPI.COMM_WORLD.size > 1,
                                 reason="the report's coupled cases run on one rank")

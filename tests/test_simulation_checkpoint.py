@@ -45,7 +45,8 @@ def _particles(sim):
 def test_resumed_run_matches_the_uninterrupted_one(tmp_path_factory, with_solid,
                                                    virtual_stress):
     """Run to T_END (stopping at half of it), and to half of it with a checkpoint, then
-    resume from it in a new scene: the same number of steps, the particles' positions to 1e-12 of the block
+    resume from it in a new scene: the same number of steps, the particles' positions to 1e-12 of
+    the block
     size and their velocities and energies to 1e-9 relative (the neighbour list is built
     anew on restart, so its sums run in another order: round-off), the FE nodes alike, and
     the energy account (coupled: with the interface's absorbed work) to 1e-10. With the

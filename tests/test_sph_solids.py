@@ -214,7 +214,8 @@ def test_contact_sources_act_only_once_the_particle_volume_reaches_the_face():
         if mu > 0.0:  # some particles slide on the cone
             assert np.any((push > 0.0) & np.isclose(np.abs(f[:, 1]), mu * push, rtol=1e-12))
     assert shear > 0.05 * push.max()  # the cap acted
-    with pytest.raises(ValueError, match="friction = -0.1: the Coulomb coefficient must be a finite number"):
+    with pytest.raises(ValueError,
+                       match="friction = -0.1: the Coulomb coefficient must be a finite number"):
         Sources(*args, face=face, normal=normal, friction=-0.1)
 
 
@@ -255,7 +256,8 @@ def test_consistent_sources_keep_a_uniform_stress_in_equilibrium():
     """Sources on a finer lattice than the particles (FE cells of a quarter spacing, one
     virtual particle each) leave the interface rows' kernel sums short: in a uniform
     pressure the first row is drawn towards the sources and the second pushed away, by
-    4.6 % and 3.5 % of the first row's one-sided force (lattice sums). With ``consistent`` the pairs' factor
+    4.6 % and 3.5 % of the first row's one-sided force (lattice sums). With ``consistent`` the
+    pairs' factor
     removes it to round-off, the reactions staying exact."""
     (first, second), scale, balance = _half_plane_with_fine_sources(False)
     assert np.all(np.abs(first / scale + 0.046) < 0.005)

@@ -104,7 +104,8 @@ class MatchingDegreeCoupling:
         push_back: After each drift, put the real particles found inside FE cells back
             onto the coupling facets they crossed, with the momentum-conserving normal
             impulse of :class:`~dolfinx_sph.coupling.MasterSlaveCoupling` (its push-back,
-            for those particles only; with ``friction``, its Coulomb impulse too). A safety net where the pair forces cannot keep a
+            for those particles only; with ``friction``, its Coulomb impulse too). A safety net
+            where the pair forces cannot keep a
             particle out: a face folded into a sharp corner (the crater lip of the seed
             impact, docs/impact_sphere.md). Costs one point-in-cell test of the particles
             over the mesh per step.
@@ -138,7 +139,8 @@ class MatchingDegreeCoupling:
             impact energy, the contact 3.3 % short at 20 across against 0.9 %). The
             particles' stress costs a flat pulse through a touching contact more
             reflection (R 5.1 % against 3.7 %), and a coarse impact a rougher contact
-            force (docs/coupling.md, "Choices"). Tied, the cells' stress carries the FE side's stress across.
+            force (docs/coupling.md, "Choices"). Tied, the cells' stress carries the FE side's
+            stress across.
 
     Raises:
         ValueError: on bad options or tags, or when particles start inside FE cells.
