@@ -57,8 +57,9 @@ class _Killed(Exception):
 def test_detonation_cylinder_resumes_from_its_checkpoint(tmp_path, monkeypatch):
     """The quick run stopped by --stop-after, resumed, killed 15 steps after its last
     checkpoint and resumed again ends where the uninterrupted run ends: the same number
-    of steps, the walls' velocities and positions to 1e-5 relative, every history row
-    once (its times to 1e-7 relative, its energy account to 1e-5 of the charge's energy)
+    of steps, the walls' velocities and positions to 1e-5 relative, the energy drift to
+    1e-8 of the charge's energy, every history row once (its times to 1e-7 relative, its
+    energy account to 1e-5 of the charge's energy)
     and every output instant once in the XDMF and particle series. Not to round-off:
     the neighbour list is built anew at each restart, and the round-off of its new
     summation order can move a discrete event of the coupling by a step (a virtual
@@ -85,8 +86,10 @@ def test_detonation_cylinder_resumes_from_its_checkpoint(tmp_path, monkeypatch):
     monkeypatch.undo()
     resumed = demo.main(["--quick", "--output", out, "--resume"])
     assert resumed["steps"] == straight["steps"]
-    for name in ("v_mid", "v_quarter", "x_mid", "x_quarter", "energy_error"):
+    for name in ("v_mid", "v_quarter", "x_mid", "x_quarter"):
         assert resumed[name] == pytest.approx(straight[name], rel=1e-5, abs=1e-12), name
+    # a drift already in units of the charge's energy (measured: 1e-10 apart)
+    assert resumed["energy_error"] == pytest.approx(straight["energy_error"], abs=1e-8)
     assert resumed["crossings"] == straight["crossings"] == 0
     history = [np.genfromtxt(os.path.join(folder, "history.csv"), delimiter=",", names=True)
                for folder in (str(tmp_path / "straight"), out)]
