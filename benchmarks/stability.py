@@ -13,9 +13,9 @@ time. The sweeps are:
 - friction: an oblique impact (Al 6061-T6, 1 km/s onto the face and 1 km/s along it) with
   the contact's Coulomb coefficient from 0 (frictionless) to 1;
 - special: a mesh with folded cells (interior nodes moved by up to 1.2 cells; expected:
-  refused before the first step with a one-line message), a one-element-thick plate, strongly
-  distorted cells (interior nodes moved by up
-  to 0.3 cells), particles overhanging the free edge of the face, a hot gas on the face
+  refused before the first step with a one-line message), a one-element-thick plate,
+  strongly distorted cells (interior nodes moved by up to 0.3 cells), particles
+  overhanging the free edge of the face, a hot gas on the face
   expanding into vacuum (virtual particles at the gas's density; the outer particles fly
   apart and keep the continuity density they had when they lost their neighbours, the
   table gives the smallest), a fragmenting steel body (Johnson-Cook damage).

@@ -62,13 +62,13 @@ def test_virtual_particles_follow_the_linear_field_of_their_cell(cell, eps):
     weights differ from Q1's (they drop its hourglass terms; eps = 1 is the centroid)."""
     from dolfinx_sph.coupling import kernels
     from dolfinx_sph.coupling.subcells import _tensor_centroids, shape_functions
-    from dolfinx_sph.fe.kernels import hourglass_base_vectors
+    from dolfinx_sph.fe.kernels import hourglass_base_vectors, vertex_signs
 
     rng = np.random.default_rng(7)
     tdim = 2 if cell == "quadrilateral" else 3
     nv = 2**tdim
     N, dN = subcell_table(cell, eps)
-    corners = np.array([[(a >> d) & 1 for d in range(tdim)] for a in range(nv)], float)
+    corners = 0.5 * (vertex_signs(tdim) + 1.0)  # the reference cell's vertices
     X = (corners + 0.2 * rng.uniform(-1.0, 1.0, (nv, tdim))).reshape(-1, tdim)
     A, c = np.eye(tdim) + 0.3 * rng.standard_normal((tdim, tdim)), rng.standard_normal(tdim)
     A_rate, c_rate = rng.standard_normal((tdim, tdim)), rng.standard_normal(tdim)

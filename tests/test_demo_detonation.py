@@ -56,18 +56,17 @@ class _Killed(Exception):
 @pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="the FE-SPH coupling is serial so far")
 def test_detonation_cylinder_resumes_from_its_checkpoint(tmp_path, monkeypatch):
     """The quick run stopped by --stop-after, resumed, killed 15 steps after its last
-    checkpoint and resumed again ends where the uninterrupted run ends: the same number
-    of steps, the walls' velocities and positions to 1e-5 relative, the energy drift to
-    1e-8 of the charge's energy, every history row once (its times to 1e-7 relative, its
-    energy account to 1e-5 of the charge's energy)
-    and every output instant once in the XDMF and particle series. Not to round-off:
-    the neighbour list is built anew at each restart, and the round-off of its new
-    summation order can move a discrete event of the coupling by a step (a virtual
-    particle's nearest facet changing hands as the shell moves). Measured, stopped at step 40 and
-    resumed: the history the same to 1e-16
-    up to step 63, then at step 64 one such event: v_quarter 2.6e-7 relative, the times
-    1.9e-9, the kinetic energies 2.2e-7 of the charge's energy. A state the checkpoint
-    lost would show far above these bounds."""
+    checkpoint and resumed again ends where the uninterrupted run ends: the same number of
+    steps, the walls' velocities and positions to 1e-5 relative, the energy drift to 1e-8 of
+    the charge's energy, every history row once (its times to 1e-7 relative, its energy
+    account to 1e-5 of the charge's energy) and every output instant once in the XDMF and
+    particle series. Not to round-off: the neighbour list is built anew at each restart, and
+    the round-off of its new summation order can move a discrete event of the coupling by a
+    step (a virtual particle's nearest facet changing hands as the shell moves). Measured,
+    stopped at step 40 and resumed: the history the same to 1e-16 up to step 63, then at
+    step 64 one such event: v_quarter 2.6e-7 relative, the times 1.9e-9, the kinetic
+    energies 2.2e-7 of the charge's energy. A state the checkpoint lost would show far above
+    these bounds."""
     demo = load_script("demos", "detonation_cylinder")
     straight = demo.main(["--quick", "--output", str(tmp_path / "straight")])
     out = str(tmp_path / "parts")

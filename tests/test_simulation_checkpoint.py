@@ -44,12 +44,11 @@ def _particles(sim):
                          ids=["coupled", "coupled-particles-stress", "particles"])
 def test_resumed_run_matches_the_uninterrupted_one(tmp_path_factory, with_solid,
                                                    virtual_stress):
-    """Run to T_END (stopping at half of it), and to half of it with a checkpoint, then
-    resume from it in a new scene: the same number of steps, the particles' positions to 1e-12 of
-    the block
-    size and their velocities and energies to 1e-9 relative (the neighbour list is built
-    anew on restart, so its sums run in another order: round-off), the FE nodes alike, and
-    the energy account (coupled: with the interface's absorbed work) to 1e-10. With the
+    """Run to T_END (stopping at half of it), and to half of it with a checkpoint, then resume
+    from it in a new scene: the same number of steps, the particles' positions to 1e-12 of the
+    block size and their velocities and energies to 1e-9 relative (the neighbour list is built
+    anew on restart, so its sums run in another order: round-off), the FE nodes alike, and the
+    energy account (coupled: with the interface's absorbed work) to 1e-10. With the
     particles' stress the checkpoint falls while it blends in (three wave transits of a
     cell, 1.2 us here): the cells' activity times come back with it."""
     folder = MPI.COMM_WORLD.bcast(str(tmp_path_factory.mktemp("ckpt")), root=0)

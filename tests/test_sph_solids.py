@@ -253,12 +253,11 @@ def _half_plane_with_fine_sources(consistent):
 
 
 def test_consistent_sources_keep_a_uniform_stress_in_equilibrium():
-    """Sources on a finer lattice than the particles (FE cells of a quarter spacing, one
-    virtual particle each) leave the interface rows' kernel sums short: in a uniform
-    pressure the first row is drawn towards the sources and the second pushed away, by
-    4.6 % and 3.5 % of the first row's one-sided force (lattice sums). With ``consistent`` the
-    pairs' factor
-    removes it to round-off, the reactions staying exact."""
+    """Sources on a finer lattice than the particles (FE cells of a quarter spacing, one virtual
+    particle each) leave the interface rows' kernel sums short: in a uniform pressure the first
+    row is drawn towards the sources and the second pushed away, by 4.6 % and 3.5 % of the first
+    row's one-sided force (lattice sums). With ``consistent`` the pairs' factor removes it to
+    round-off, the reactions staying exact."""
     (first, second), scale, balance = _half_plane_with_fine_sources(False)
     assert np.all(np.abs(first / scale + 0.046) < 0.005)
     assert np.all(np.abs(second / scale - 0.035) < 0.005)

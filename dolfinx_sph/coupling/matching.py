@@ -101,14 +101,13 @@ class MatchingDegreeCoupling:
             tangential force from the virtual particles capped at mu times its normal
             force (0: frictionless; :class:`~dolfinx_sph.sph.Sources`' ``friction``).
         count_penetrations: Count real particles inside FE cells every step (diagnostic).
-        push_back: After each drift, put the real particles found inside FE cells back
-            onto the coupling facets they crossed, with the momentum-conserving normal
-            impulse of :class:`~dolfinx_sph.coupling.MasterSlaveCoupling` (its push-back,
-            for those particles only; with ``friction``, its Coulomb impulse too). A safety net
-            where the pair forces cannot keep a
-            particle out: a face folded into a sharp corner (the crater lip of the seed
-            impact, docs/impact_sphere.md). Costs one point-in-cell test of the particles
-            over the mesh per step.
+        push_back: After each drift, put the real particles found inside FE cells back onto
+            the coupling facets they crossed, with the momentum-conserving normal impulse of
+            :class:`~dolfinx_sph.coupling.MasterSlaveCoupling` (its push-back, for those
+            particles only; with ``friction``, its Coulomb impulse too). A safety net where the
+            pair forces cannot keep a particle out: a face folded into a sharp corner (the
+            crater lip of the seed impact, docs/impact_sphere.md). Costs one point-in-cell test
+            of the particles over the mesh per step.
         transfer: "surface": each virtual particle's reaction reaches the mesh at its
             projection on the nearest active coupling facet (facet shape functions), so a
             uniform stress is an equilibrium of the coupled FE nodes; "volume": at the
@@ -136,11 +135,11 @@ class MatchingDegreeCoupling:
             patch a few cells wide (a curved body, a crater) a fraction of the contact
             pressure, so the touching particles sink into the virtual layer and the
             pairs' work on the virtual side is not given back (Hertz: a quarter of the
-            impact energy, the contact 3.3 % short at 20 across against 0.9 %). The
-            particles' stress costs a flat pulse through a touching contact more
-            reflection (R 5.1 % against 3.7 %), and a coarse impact a rougher contact
-            force (docs/coupling.md, "Choices"). Tied, the cells' stress carries the FE side's
-            stress across.
+            impact energy, the contact 3.3 % short at 20 across against 0.9 %). With the
+            transfer that goes with each (``transfer=None``), a flat pulse through a touching
+            contact reflects about as much with either (R 3.6 against 3.7 %); a coarse
+            impact's contact force is rougher with the particles' (docs/coupling.md,
+            "Choices"). Tied, the cells' stress carries the FE side's stress across.
 
     Raises:
         ValueError: on bad options or tags, or when particles start inside FE cells.

@@ -213,11 +213,10 @@ def cell_kernels(cell_name):
         gamma . v), whose work the drift accounts from f_hg. Where ``state`` has rows the
         cell's stored stiffness force of direction i first takes the step's hourglass
         displacement d = gamma . (x_i - x_old_i): state += stiffness[i] d, storing
-        (state_old + stiffness[i] d / 2) d (zero stiffness only reads it). The
-        displacement, not dt v, keeps the stored force and energy those of the geometry
-        when a contact moves nodes or velocities after the drift. The force has the sign convention
-        of the internal force (a = (f_ext - f) /
-        m).
+        (state_old + stiffness[i] d / 2) d (zero stiffness only reads it). The displacement,
+        not dt v, keeps the stored force and energy those of the geometry when a contact
+        moves nodes or velocities after the drift. The force has the sign convention of the
+        internal force (a = (f_ext - f) / m).
         """
         stiff = state.shape[0] > 0
         stored = 0.0

@@ -124,11 +124,10 @@ def elastic_bar_1d(*, n=100, length=1.0, rho0=2700.0, K=68.6e9, G=26.3e9, v_pist
                    eta=2.0, n_piston=4):
     """1-D elastic bar (uniaxial strain) pushed by a piston of fixed particles at x < 0.
 
-    The compression front travels at ``c_p = sqrt((K + 4G/3)/rho)``. h/dx = 2 by default:
-    on a 1-D lattice the cubic spline's gradient is then exact (sum_j V_j x_ji W'_ij = 1 to
+    The compression front travels at ``c_p = sqrt((K + 4G/3)/rho)``. h/dx = 2 by default: on a
+    1-D lattice the cubic spline's gradient is then exact (sum_j V_j x_ji W'_ij = 1 to
     round-off), while at h/dx = 1.3 it is 2.2 % too large and so is the wave speed. Default
-    constants:
-    aluminium, E 70 GPa, nu 0.33, rho 2700 (verification.md §2).
+    constants: aluminium, E 70 GPa, nu 0.33, rho 2700 (verification.md §2).
     """
     dx = length / n
     bar = box([0.0], [length], dx, rho0, eta=eta)
