@@ -7,6 +7,8 @@ Received items are ordered by source rank, then by the order the source sent the
 result of an exchange does not depend on timing.
 """
 
+import math
+
 import numba
 import numpy as np
 from mpi4py import MPI
@@ -206,7 +208,7 @@ def return_to_owner(route, values, *, names=None):
     back = _unpack(_alltoallv_rows(route, send, route.recv_counts, route.send_counts), layout)
     out = {}
     for name, dtype, shape in layout:
-        width = int(np.prod(shape, dtype=np.int64))
+        width = math.prod(shape)
         total = np.zeros((route.n_items, width), dtype=dtype)
         _scatter_add(total, route.send_index, back[name].reshape(len(back[name]), width))
         out[name] = total.reshape((route.n_items,) + shape)
@@ -238,7 +240,8 @@ def _layout(fields, names):
 
 
 def _row_bytes(dtype, shape):
-    return int(np.dtype(dtype).itemsize * np.prod(shape, dtype=np.int64))
+    # math.prod: np.prod on a shape tuple costs about 15 us, and this runs per field and call
+    return dtype.itemsize * math.prod(shape)
 
 
 def _pack(fields, layout, index):
