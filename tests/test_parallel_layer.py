@@ -211,6 +211,19 @@ def test_send_to_ranks_and_return_to_owner_sum_over_copies():
     assert np.array_equal(same["gid"], received["gid"])
 
 
+def test_return_to_owner_rejects_a_wrong_row_count_on_every_rank():
+    full = global_set(200, 2, seed=5)
+    dec = rcb_decompose(COMM, local_share(full)["x"])
+    owned = migrate(COMM, dec, local_share(full))
+    offsets, ranks = dec.ranks_near(owned["x"], 0.1)
+    _, route = send_to_ranks(COMM, ranks, owned, offsets=offsets)
+    rows = route.n_recv + (1 if COMM.rank == COMM.size - 1 else 0)
+    with pytest.raises(ValueError, match=rf"not so on rank\(s\) \[{COMM.size - 1}\]"):
+        return_to_owner(route, {"f": np.ones(rows)})
+    back = return_to_owner(route, {"f": np.ones(route.n_recv)}, check=False)
+    assert np.array_equal(back["f"], np.diff(offsets).astype(float))
+
+
 @pytest.mark.parametrize("check", [True, False])
 def test_send_to_boxes_reaches_every_rank_with_a_point_in_reach(check):
     """Items (the coupling's virtual particles) reach every rank owning a target (a real

@@ -330,7 +330,7 @@ class MatchingDegreeCoupling:
             _take_mean(copies, sums, density, stress, self.solid.q[self._vp_cell],
                        self._stress_blend())
             return copies
-        sums = return_to_owner(self._route, {"sums": sums})["sums"]
+        sums = return_to_owner(self._route, {"sums": sums}, check=False)["sums"]
         own = self._sources
         if own is not None:
             _take_mean(own, sums, density, stress, self.solid.q[self._vp_cell],
@@ -503,7 +503,7 @@ class MatchingDegreeCoupling:
         if self._parallel:
             # per copy -> per virtual particle of this rank; transfer points on facets of
             # any rank: the facet nodes' velocities gathered (collective, every rank)
-            energy = return_to_owner(self._kinematic_route, {"E": energy})["E"]
+            energy = return_to_owner(self._kinematic_route, {"E": energy}, check=False)["E"]
             v_moved = self._kinematic_v
             if self._moved_force is not None:
                 v_nodes = self.surface.facet_coordinates(solid.v).reshape(-1, self.dim)
@@ -553,7 +553,8 @@ class MatchingDegreeCoupling:
         (collective).
         """
         if self._parallel:
-            drop = return_to_owner(self._route, {"drop": (~mask).astype(np.int64)})["drop"]
+            drop = return_to_owner(self._route, {"drop": (~mask).astype(np.int64)},
+                                   check=False)["drop"]
             self._keep_owned(drop == 0)
             self._received, self._route = self._send(self._sources)
             return self._received
@@ -650,7 +651,7 @@ class MatchingDegreeCoupling:
         ranks (collective); force: one row per received copy (None: none received)."""
         if force is None:
             force = np.zeros((self._route.n_recv, self.dim))
-        return return_to_owner(self._route, {"f": force})["f"]
+        return return_to_owner(self._route, {"f": force}, check=False)["f"]
 
     def _facet_transfer_parallel(self, force, f_nodes):
         """The surface transfer under MPI (collective): the transfer facet of a virtual
@@ -789,7 +790,7 @@ def inside_cells(solid, ps, simplices):
     (lo, hi), _ = _boxes(comm, solid.x[solid.cells].reshape(-1, dim), 0.0)
     got, route = send_to_boxes(comm, {"x": np.ascontiguousarray(xp)}, 0.0, lo, hi, check=False)
     inside = _inside_owned_cells(solid, got["x"], simplices).astype(np.int64)
-    return return_to_owner(route, {"inside": inside})["inside"] > 0
+    return return_to_owner(route, {"inside": inside}, check=False)["inside"] > 0
 
 
 def count_inside(solid, ps, simplices):

@@ -186,23 +186,31 @@ def forward_into(route, fields, names, out, start):
         out[name][start : start + len(arr)] = arr
 
 
-def return_to_owner(route, values, *, names=None):
+def return_to_owner(route, values, *, names=None, check=True):
     """Send per-copy values back to the items they were copied from, summed (collective).
 
     Args:
         route: the :class:`Route` the copies came along (from :func:`send_to_ranks`).
         values: dict name -> (route.n_recv, ...) array, one row per received copy (numeric).
         names: fields to return (default: all).
+        check: first verify on every rank that each value has one row per received copy
+            (one collective more); per-step returns whose rows the caller made from the
+            route's own copies pass False.
 
     Returns:
         dict name -> (route.n_items, ...) array; items not sent anywhere get zeros.
+
+    Raises:
+        ValueError: on every rank (with ``check``), when a value's rows do not match the
+            received copies somewhere.
     """
     names = sorted(values) if names is None else list(names)
-    short = [n for n in names if len(values[n]) != route.n_recv]
-    bad = ranks_where(route.comm, bool(short))
-    if bad:
-        raise ValueError("return_to_owner: values must have one row per received copy; not "
-                         f"so on rank(s) {bad}")
+    if check:
+        short = [n for n in names if len(values[n]) != route.n_recv]
+        bad = ranks_where(route.comm, bool(short))
+        if bad:
+            raise ValueError("return_to_owner: values must have one row per received copy; "
+                             f"not so on rank(s) {bad}: pass route.n_recv rows")
     layout = _layout(values, names)
     send = _pack(values, layout, np.arange(route.n_recv, dtype=np.int64))
     back = _unpack(_alltoallv_rows(route, send, route.recv_counts, route.send_counts), layout)
