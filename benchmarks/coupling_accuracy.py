@@ -13,8 +13,9 @@ Two cases, each at four resolutions per method (coupling.problems):
 - hertz: benchmarks/report.py's case, the elastic ball on an elastic block at 30 m/s
   (``hertz_impact``, block cells HERTZ_BLOCK_RATIO x the spacing); resolution = particles
   across the ball. Errors: contact time and peak force against the same figures of the
-  exact Hertz history. Methods: matching degree, plain hybrid, master-slave, and FE only
-  (an O-grid ball, penalty contact; cells across the ball).
+  exact Hertz history. Methods: matching degree (its default, the cells' stress, and the
+  reactions at the particles' feet, ``transfer="foot"``), plain hybrid, master-slave, and
+  FE only (an O-grid ball, penalty contact; cells across the ball).
 
 For every run the coupling's share of the step time (``Simulation.timings``) is recorded,
 and the share with the particles' pair passes with the virtual particles (which the SPH

@@ -2,8 +2,8 @@
 account and its pole particle, for each virtual stress (and the baselines to compare).
 
 For ``hertz_impact("matching", n, ratio=..., coupling_options={"virtual_stress": s})``
-(run "cell" or "particles"; runs "plain-hybrid" and "master-slave": ``hertz_impact(run,
-n, ratio=...)``)
+(run "cell" or "particles"; run "feet": the particles' stress with ``transfer="foot"``;
+runs "plain-hybrid" and "master-slave": ``hertz_impact(run, n, ratio=...)``)
 it prints the contact figures, the energy account at the largest compression (the ball's
 smallest kinetic energy) and at the end in fractions of the impact energy (block kinetic,
 block elastic = FE internal energy less what the coupling gave the cells, block hourglass
@@ -15,7 +15,7 @@ cell under it. The last line is one JSON object. Serial.
 
     /usr/bin/python3 benchmarks/hertz_contact.py [--n 12] [--ratio 1] [--hourglass 0.1]
         [--hourglass-stiffness 0] [--alpha 1]
-        [--runs cell particles plain-hybrid master-slave]
+        [--runs cell particles feet plain-hybrid master-slave]
 """
 
 import argparse
@@ -92,8 +92,10 @@ def main(argv=None):
     parser.add_argument("--alpha", type=float, default=DEFAULT_ALPHA,
                         help="the ball's artificial viscosity alpha (beta = 2 alpha)")
     parser.add_argument("--runs", nargs="+", default=["cell", "particles"],
-                        choices=["cell", "particles", "plain-hybrid", "master-slave"],
-                        help="virtual stresses of the matching coupling, or a baseline")
+                        choices=["cell", "particles", "feet", "plain-hybrid",
+                                 "master-slave"],
+                        help="virtual stresses of the matching coupling, its transfer "
+                             "at the particles' feet (transfer='foot'), or a baseline")
     args = parser.parse_args(argv)
     spacing = 2.0 * HERTZ_RADIUS / args.n
     summary = {"n": args.n, "ratio": args.ratio, "hourglass": args.hourglass,
@@ -105,8 +107,9 @@ def main(argv=None):
         if run in ("plain-hybrid", "master-slave"):
             r = hertz_impact(run, args.n, ratio=args.ratio, probe=probe, **scene)
         else:
+            options = {"transfer": "foot"} if run == "feet" else {"virtual_stress": run}
             r = hertz_impact("matching", args.n, ratio=args.ratio, **scene,
-                             coupling_options={"virtual_stress": run}, probe=probe)
+                             coupling_options=options, probe=probe)
         kinetic0 = probe.rows[0][1] + probe.rows[0][_BALL_KINETIC]
         a = account(probe.rows, kinetic0)
         a.update({key: r[key] for key in ("t_c_us", "t_c_error", "F_max_N", "F_max_error",

@@ -66,6 +66,7 @@ SLAB_LENGTH = 0.02
 #: particles); "matching, cells' stress" the published method's virtual stress.
 HERTZ_RUNS = {"matching": ("matching", {}),
               "matching, cells' stress": ("matching", {"virtual_stress": "cell"}),
+              "matching, feet": ("matching", {"transfer": "foot"}),
               "plain hybrid": ("plain-hybrid", {}), "master-slave": ("master-slave", {}),
               "FE only (penalty contact)": ("fe-penalty", {})}
 #: Relative difference under which two methods' figures count as equal.

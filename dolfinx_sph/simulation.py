@@ -133,6 +133,12 @@ class Simulation:
             raise ValueError(f"contact couplings with friction {sorted(frictions, key=str)}: "
                              "the contacts of one scene share one friction law; give them "
                              "the same friction")
+        if len(self._virtual) > 1 and any(getattr(c, "transfer", None) == "foot"
+                                          for c in self._virtual):
+            # the particles' resultants and frames are per particle, over all sources
+            raise ValueError("a coupling with transfer='foot' must be the scene's only "
+                             "virtual-particle coupling: give the others another transfer "
+                             "or merge their facets into one coupling")
         self._corrections = [c for c in self.couplings if hasattr(c, "correct")]
         self._forcing = [c for c in self.couplings if hasattr(c, "add_forces")]
         self.cfl = float(cfl)

@@ -52,6 +52,7 @@ def drift(cls, transfer, ratio, scale):
 @serial
 @pytest.mark.parametrize("cls, transfer", [(MatchingDegreeCoupling, "surface"),
                                            (MatchingDegreeCoupling, None),
+                                           (MatchingDegreeCoupling, "foot"),
                                            (PlainHybridCoupling, None)])
 def test_coupled_energy_drift_is_small_and_falls_faster_than_dt(cls, transfer,
                                                                 record_property):

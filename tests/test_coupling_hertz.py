@@ -107,6 +107,39 @@ def test_stiffness_hourglass_control_keeps_the_coarse_block_stiff(record_propert
     assert r["penetrations"] == 0
 
 
+def test_reactions_at_the_touching_particles_feet(record_property):
+    """transfer="foot", block cells twice the spacing: each touching particle's resultant
+    from its virtual particles goes to the block at its foot (the linear weights of the
+    cell under it), and its virtual neighbours move with the block there. Measured
+    (n = 12): t_c 4.0 % long, F_max 7.8 % low, restitution 0.92, total energy kept to
+    2e-4 (the volume transfer: 0.9 % short, 3.7 % low; the feet converge from above,
+    docs/coupling.md, "Which side is off")."""
+    r = hertz_impact("matching", N_PARTICLES, ratio=2.0, coupling_options={"transfer": "foot"})
+    r["method"] = "matching_feet"
+    _check(r, record_property)
+    assert 0.0 < r["t_c_us"] * 1e-6 / hertz_reference()["t_c_measured"] - 1.0 < 0.06
+    assert r["F_max_error"] < 0.1
+    assert r["restitution"] > 0.9
+    assert r["energy_error"] < 0.002
+    assert r["penetrations"] == 0
+
+
+@pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="the probe reads one rank's particles")
+def test_feet_give_the_block_its_share_of_the_energy():
+    """At the largest compression Hertz puts half the impact energy in each body. At 8
+    across, cells twice the spacing, the block (elastic + hourglass) holds 0.18 with the
+    volume transfer, which spreads each touching particle's load over its kernel support,
+    and 0.31 with the reactions at the feet (benchmarks/hertz_contact.py)."""
+    summary = load_script("benchmarks", "hertz_contact").main(
+        ["--n", "8", "--ratio", "2", "--runs", "feet", "particles"])
+    block = {}
+    for run in ("feet", "particles"):
+        at = summary[run]["at_largest_compression"]
+        assert sum(at.values()) == pytest.approx(1.0, abs=0.005)
+        block[run] = at["block_elastic"] + at["block_hourglass"]
+    assert abs(block["feet"] - 0.5) < abs(block["particles"] - 0.5) - 0.08
+
+
 @pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="the probe reads one rank's particles")
 def test_contact_probe_accounts_for_the_impact_energy():
     """benchmarks/hertz_contact.py at 8 across: its energy account (block kinetic and

@@ -27,14 +27,14 @@ C_BAR = float(np.sqrt(E / RHO))  # bar wave speed, m/s
 
 
 def scene(*, n=8, ratio=2.0, speed=100.0, fe_speed=0.0, cls=MatchingDegreeCoupling,
-          gap=0.5, slide=0.0, comm=COMM, distributed=None, **options):
-    """Square FE block [0, SIZE]^2 (n x n quads, right face tag 2) and a particle block to
-    its right moving at -speed (and at slide along the face); particle spacing = cell
-    size / ratio."""
+          gap=0.5, slide=0.0, comm=COMM, distributed=None, cell="quadrilateral", **options):
+    """Square FE block [0, SIZE]^2 (n x n quads or triangles, right face tag 2) and a
+    particle block to its right moving at -speed (and at slide along the face); particle
+    spacing = cell size / ratio."""
     solid, sph, tags = block_and_particles(size=SIZE, n=n, ratio=ratio, speed=speed,
                                            material=elastic(RHO, E, NU), fe_speed=fe_speed,
                                            gap=gap, slide=slide, comm=comm,
-                                           distributed=distributed)
+                                           distributed=distributed, cell=cell)
     return solid, sph, cls(solid, sph, tags, 2, **options), tags
 
 
@@ -90,14 +90,27 @@ def test_virtual_particles_follow_the_linear_field_of_their_cell(cell, eps):
     assert (np.abs(Q1 - N).max() > 0.05) == (eps > 1)
 
 
-@pytest.mark.parametrize("transfer", ["surface", "volume"])
+@pytest.mark.parametrize("transfer", ["surface", "volume", "foot"])
 @pytest.mark.parametrize("cls", [MatchingDegreeCoupling, PlainHybridCoupling])
 def test_power_and_momentum_of_a_free_collision(cls, transfer):
     """FE block and particle block collide, free in space: at every step the power of the
     reactions at their transfer points (the virtual particles themselves with
-    transfer="volume") equals the power on the nodes, and momentum is conserved."""
+    transfer="volume"; the particles' feet on the face with "foot", in contact mode)
+    equals the power on the nodes, and momentum is conserved."""
+    check_power_and_momentum(cls, transfer, "quadrilateral")
+
+
+def test_feet_on_triangles_keep_power_and_momentum():
+    """transfer="foot" on a triangle mesh: the feet's weights are the P1 ones of the
+    facet's cell (on the facet's two vertices)."""
+    check_power_and_momentum(MatchingDegreeCoupling, "foot", "triangle")
+
+
+def check_power_and_momentum(cls, transfer, cell):
+    """The free collision's power and momentum checks (tied; contact mode for "foot")."""
+    mode = "contact" if transfer == "foot" else "tied"
     solid, sph, coupling, _ = scene(fe_speed=20.0, speed=80.0, cls=cls, count_penetrations=True,
-                                    transfer=transfer)
+                                    transfer=transfer, mode=mode, cell=cell)
     sim = Simulation(solid=solid, particles=sph, couplings=[coupling])
     p0 = sim.momentum()
     ps = solver_particles(sph)
@@ -111,14 +124,15 @@ def test_power_and_momentum_of_a_free_collision(cls, transfer):
         if d["virtual_particles"]:
             worst["power"] = max(worst["power"], abs(d["power_transfer"] - d["power_nodes"])
                                  / d["power_abs"])
-            if transfer == "volume":
+            if transfer in ("volume", "foot"):
                 worst["power"] = max(worst["power"], abs(d["power_virtual"] - d["power_nodes"])
                                      / d["power_abs"])
         worst["momentum"] = max(worst["momentum"], np.abs(s.momentum() - p0).max() / scale)
         worst["active"] = max(worst["active"], d["active_facets"])
         worst["inside"] = max(worst["inside"], d["penetrations"])
 
-    sim.run(3e-6, callback=check)
+    # (contact mode: the particles' volumes reach the face at 3.1 us)
+    sim.run(6e-6 if transfer == "foot" else 3e-6, callback=check)
     assert worst["active"] == 8
     assert worst["power"] <= 1e-12
     assert worst["momentum"] <= 1e-12
@@ -195,6 +209,14 @@ def test_bad_input_names_the_fix():
         MatchingDegreeCoupling(solid, sph, tags, 2, mode="contact", friction=-0.1)
     with pytest.raises(ValueError, match="a tied interface does not slide"):
         MatchingDegreeCoupling(solid, sph, tags, 2, friction=0.2)
+    with pytest.raises(ValueError, match="transfer = 'foot' with mode = 'tied'"):
+        MatchingDegreeCoupling(solid, sph, tags, 2, transfer="foot")
+    with pytest.raises(ValueError, match="needs mode='contact' and friction=None"):
+        MatchingDegreeCoupling(solid, sph, tags, 2, transfer="foot", mode="contact",
+                               friction=0.1)
+    feet = MatchingDegreeCoupling(solid, sph, tags, 2, transfer="foot", mode="contact")
+    with pytest.raises(ValueError, match="the scene's only virtual-particle coupling"):
+        Simulation(solid=solid, particles=sph, couplings=[feet, coupling])
     mesh = solid.mesh
     fdim = mesh.topology.dim - 1
     interior = dolfinx.mesh.locate_entities(mesh, fdim, lambda x: np.isclose(x[0], 0.5 * SIZE))
@@ -470,8 +492,9 @@ def test_distributed_coupling_matches_serial(cls, transfer):
 
 @pytest.mark.parametrize("options", [{"virtual_stress": "cell"},
                                      {"virtual_stress": "particles"},
-                                     {"friction": 0.1, "slide": 30.0}],
-                         ids=["cell", "particles", "friction"])
+                                     {"friction": 0.1, "slide": 30.0},
+                                     {"transfer": "foot"}],
+                         ids=["cell", "particles", "friction", "foot"])
 def test_distributed_contact_mode_matches_serial(options):
     """Contact mode through the rebound (8 us): the virtual particles that the particles
     pull are dropped, under MPI by their owner on the reaction summed over the copies; the
@@ -479,10 +502,13 @@ def test_distributed_contact_mode_matches_serial(options):
     the particles' stress the owner sums its copies' Shepard sums: every real particle
     counted once on any partition. With friction (the particles sliding along the face)
     each rank caps its owned particles' shear and the cuts return with the reactions on
-    the copies."""
-    par = collision_history(COMM, True, MatchingDegreeCoupling, "surface", 8e-6, "contact",
+    the copies. With the feet each rank locates its own particles' feet on the gathered
+    facets and sends their resultants to the facets' owners."""
+    options = dict(options)
+    transfer = options.pop("transfer", "surface")
+    par = collision_history(COMM, True, MatchingDegreeCoupling, transfer, 8e-6, "contact",
                             **options)
-    ref = collision_history(MPI.COMM_SELF, False, MatchingDegreeCoupling, "surface", 8e-6,
+    ref = collision_history(MPI.COMM_SELF, False, MatchingDegreeCoupling, transfer, 8e-6,
                             "contact", **options)
     assert ref["virtual"].min() < ref["virtual"].max()  # some were dropped
     assert_agree(par, ref)

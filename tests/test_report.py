@@ -133,8 +133,8 @@ def test_hertz_every_method_and_the_matching_bound(quick_report):
     at any resolution (measured: none at 4, 8 and 12 across)."""
     _, figures = quick_report
     rows = _rows(figures, "hertz")
-    assert {"matching", "matching, cells' stress", "plain hybrid", "master-slave",
-            "FE only (penalty contact)"} <= {r["method"] for r in rows}
+    assert {"matching", "matching, cells' stress", "matching, feet", "plain hybrid",
+            "master-slave", "FE only (penalty contact)"} <= {r["method"] for r in rows}
     for r in rows:
         assert 0.0 < r["t_c_us"] < 60.0
         assert r["F_max_N"] > 0.0
@@ -159,8 +159,8 @@ def test_coupling_accuracy_quick(tmp_path):
         by = {r["method"]: float(r["reflected"]) for r in rows if r["resolution"] == ramp}
         assert by["matching"] < by["plain hybrid"]
     hertz = summary["coupling_hertz"]
-    assert set(hertz) == {"matching", "matching, cells' stress", "plain hybrid",
-                          "master-slave", "FE only (penalty contact)"}
+    assert set(hertz) == {"matching", "matching, cells' stress", "matching, feet",
+                          "plain hybrid", "master-slave", "FE only (penalty contact)"}
     assert all(math.isfinite(m["t_c_error"]) for m in hertz.values())
     # the virtual-particle couplings' pair passes run in the SPH stage and count in the
     # second share only; the other methods make no virtual particles

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from dolfinx_sph.materials.layout import P_RHO0
-from dolfinx_sph.sph import Sources
+from dolfinx_sph.sph import SPHSolver, Sources
 from dolfinx_sph.sph.problems import elastic_bar_1d, run_rubber_rings, two_blocks_2d
 
 
@@ -95,6 +95,48 @@ def test_source_particles_get_exact_reaction():
     by_gid = {int(g): k for k, g in enumerate(full.ps.gid)}
     idx = [by_gid[int(g)] for g in solver.ps.gid]
     assert np.allclose(f_real, f_full[idx], rtol=1e-10, atol=1e-12 * np.abs(f_full).max())
+
+
+def test_a_frame_moves_every_source_of_a_particle_with_it():
+    """Sources.frame: a particle's source pairs see every source moving with the frame's
+    velocity at that particle. A frame of one uniform velocity U gives the forces,
+    reactions, rates and pair work of the sources moving with U (the pair terms depend on
+    velocity differences only), and source_resultant holds each paired particle's
+    resultant from the sources."""
+    setup = two_blocks_2d(n=8, gap_dx=0.0)
+    ps = setup.solver().ps
+    ps.v[:, 1] = 0.3 * np.sin(300.0 * ps.x[:, 0])
+    src = ps.body == 1
+    U = np.array([-2.0, 0.7])
+    args = (ps.x[src], np.tile(U, (int(src.sum()), 1)), ps.m[src], ps.rho[src], ps.h[src],
+            ps.c[src], ps.p[src], ps.S[src])
+    results = []
+    for frame in (None, lambda x: np.tile(U, (len(x), 1))):
+        solver = SPHSolver(ps.select(~src), setup.table, alpha=1.0, beta=2.0)
+        moving = list(args)
+        if frame is not None:
+            moving[1] = np.zeros_like(args[1])  # ignored: the frame gives the velocities
+        sources = Sources(*moving, want_energy=True, frame=frame)
+        reaction = solver.compute_forces(sources=sources)
+        acc = solver.acc.copy()
+        resultant = solver.source_resultant
+        solver.kick_drift(1e-8)
+        moved = Sources(*moving, want_energy=True, frame=frame)
+        moved.previous = sources
+        solver.update_material(1e-8, sources=moved)
+        results.append((reaction, acc, resultant, solver.ps.e.copy(), moved.energy.copy()))
+    (r0, a0, none, e0, s0), (r1, a1, (rows, force), e1, s1) = results
+    assert none is None
+    for plain, framed in ((r0, r1), (a0, a1), (e0, e1), (s0, s1)):
+        assert np.allclose(framed, plain, rtol=1e-12, atol=1e-12 * np.abs(plain).max())
+    assert np.abs(s0).max() > 0.0  # the sources' half of the pair work is there
+    assert len(rows) > 0
+    assert np.abs(force.sum(axis=0) + r1.sum(axis=0)).max() <= 1e-12 * np.abs(r1).sum()
+    with pytest.raises(ValueError, match="frame must be a callable"):
+        Sources(*args, frame=U)
+    with pytest.raises(ValueError, match="frame and friction cannot be combined"):
+        Sources(*args, face=args[0], normal=np.tile([1.0, 0.0], (len(args[0]), 1)),
+                friction=0.1, frame=lambda x: x)
 
 
 @pytest.mark.parametrize("contact", [False, True], ids=["tied", "gated"])

@@ -18,7 +18,7 @@ from mpi4py import MPI
 
 from dolfinx_sph.coupling import kernels
 from dolfinx_sph.coupling.slave import MasterSlaveCoupling
-from dolfinx_sph.coupling.subcells import subcell_table
+from dolfinx_sph.coupling.subcells import linear_weights, subcell_table
 from dolfinx_sph.coupling.surface import CouplingSurface, reach_lists
 from dolfinx_sph.parallel.exchange import forward, return_to_owner, route_from_csr
 from dolfinx_sph.parallel.ghosts import send_to_boxes
@@ -41,7 +41,7 @@ MODES = ("tied", "contact")
 #: docs/coupling.md).
 CONTACT_REACH = 0.5 * (1.0 + 0.02)
 #: Where the reactions on the virtual particles reach the mesh.
-TRANSFERS = ("surface", "volume")
+TRANSFERS = ("surface", "volume", "foot")
 #: The density a virtual particle carries: its cell's, or that of the real particles
 #: around it (mass = that density x the sub-cell volume).
 VIRTUAL_DENSITIES = ("cell", "particles")
@@ -62,8 +62,9 @@ _SOURCE_FIELDS = ("x", "v", "m", "rho", "h", "c", "p", "S")
 def _check_transfer(transfer):
     if transfer not in TRANSFERS:
         raise ValueError(f"transfer = {transfer!r} is not one of {TRANSFERS}: pass "
-                         "transfer='surface', 'volume' or None (the default: 'surface' "
-                         "with the cells' virtual stress, 'volume' with the particles')")
+                         "transfer='surface', 'volume', 'foot' or None (the default: "
+                         "'surface' with the cells' virtual stress, 'volume' with the "
+                         "particles')")
 
 
 def _check_options(k, beta, mode, friction):
@@ -122,6 +123,17 @@ class MatchingDegreeCoupling:
             partly in their hourglass modes (Hertz at 12 across, cells twice the spacing:
             t_c / F_max errors 1.9 / 7.5 % against 0.9 / 3.7 %; docs/coupling.md, "Force
             transfer").
+            "foot" (contact mode, no friction): each real particle's resultant from its
+            virtual particles reaches the mesh at its foot, its projection on the nearest
+            active facet, with the linear weights of the cell behind it, and in its pair
+            terms all its virtual particles move with the cell there (``Sources.frame``:
+            the power stays exact). The block then takes each touching particle's load
+            where it touches instead of over the virtual particles of its kernel support,
+            which is wider than a small contact patch. Hertz, cells twice the spacing: the
+            contact time converges from above (+4.0, +2.1 and -0.8 % at 12, 20 and 28
+            across, where the volume transfer's falls from -0.9 to -3.3 %), the peak
+            force from below (7.8 % low at 12 across against 3.7 %; docs/coupling.md,
+            "Which side is off").
         virtual_density: "cell" (default): a virtual particle carries its cell's density
             and mass; "particles": the kernel-weighted mean density of the real particles
             around it, with mass = that density x its sub-cell volume (needed when the
@@ -176,8 +188,14 @@ class MatchingDegreeCoupling:
         if transfer is None:
             transfer = "volume" if virtual_stress == "particles" else "surface"
         _check_transfer(transfer)
-        #: Where the reactions reach the mesh: "surface" (transfer points on the facets)
-        #: or "volume" (N^T at the virtual particles).
+        if transfer == "foot" and (mode != "contact" or friction is not None):
+            raise ValueError(f"transfer = 'foot' with mode = {mode!r} and friction = "
+                             f"{friction!r}: it needs mode='contact' and friction=None "
+                             "(tied interfaces pass the FE velocity field through the "
+                             "virtual particles); pick another transfer")
+        #: Where the reactions reach the mesh: "surface" (transfer points on the facets),
+        #: "volume" (N^T at the virtual particles) or "foot" (each particle's resultant at
+        #: its foot).
         self.transfer = transfer
         self.solid = solid
         self.particles = particles
@@ -217,6 +235,8 @@ class MatchingDegreeCoupling:
         #: The part of it given in the last step, J (this rank's cells).
         self.step_absorbed = 0.0
         self._moved_force = None
+        # transfer="foot": this step's feet (_Feet; None: no facet active)
+        self._feet = None
         # when each cell became active (NaN: not active now); the particles' stress
         # blends in with the time since
         self._active_since = np.full(solid.num_cells, np.nan)
@@ -277,14 +297,28 @@ class MatchingDegreeCoupling:
             :class:`~dolfinx_sph.sph.Sources`, or None when no facet is active.
         """
         sources = self._make_owned()
+        self._feet = None
+        if self.transfer == "foot" and len(self._active):
+            # (collective: whether a facet is active is the same on every rank)
+            centre, size = self._geometry[:2]
+            self._feet = _Feet(self.surface.cell_coordinates(self.solid.x),
+                               self.surface.cell_coordinates(self.solid.v), self.surface,
+                               np.ascontiguousarray(centre[self._active]),
+                               float(size[self._active].max()), self._active)
         if not self._parallel:
-            return self._particle_state(sources)
+            return self._with_feet(self._particle_state(sources))
         # the facet degrees are the same on every rank: so is whether any facet is active
         self._route = self._received = None
         if not len(self._active):
             return None
         self._received, self._route = self._send(sources)
-        return self._particle_state(self._received)
+        return self._with_feet(self._particle_state(self._received))
+
+    def _with_feet(self, sources, feet=None):
+        """sources with the feet as their frame (transfer="foot"), in place."""
+        if sources is not None and self._feet is not None:
+            sources.frame = feet or self._feet
+        return sources
 
     def _particle_state(self, copies):
         """The virtual particles' density (``virtual_density="particles"``) and stress
@@ -467,9 +501,12 @@ class MatchingDegreeCoupling:
                                        self.surface.simplex, x, v, no_weight, start)
         moved = Sources(x, v, s.m, s.rho, s.h, s.c, s.p, s.S, want_energy=True,
                         **self._gate(s.face, s.normal))
+        # the feet of the force pass with the face's velocities after the kick (collective)
+        feet = (None if self._feet is None
+                else self._feet.moved(self.surface.cell_coordinates(solid.v)))
         if not self._parallel:
             moved.previous = s  # the very set of the force pass: exact pair work
-            return moved
+            return self._with_feet(moved, feet)
         # the same copies as in the force pass, along its route: the material pass pairs
         # them with that pass's copies (``previous``) and evaluates the pairs at the force
         # pass's positions, which the route was made for (also for particles that migrate
@@ -482,7 +519,7 @@ class MatchingDegreeCoupling:
         received = Sources(got["x"], got["v"], r.m, r.rho, r.h, r.c, r.p, r.S,
                            want_energy=True, **self._gate(r.face, r.normal))
         received.previous = r
-        return received
+        return self._with_feet(received, feet)
 
     def absorb_energy(self, sources):
         """Give the cells the virtual particles' half of the step's pair work.
@@ -557,8 +594,8 @@ class MatchingDegreeCoupling:
                                    check=False)["drop"]
             self._keep_owned(drop == 0)
             self._received, self._route = self._send(self._sources)
-            return self._received
-        return self._keep_owned(mask)
+            return self._with_feet(self._received)
+        return self._with_feet(self._keep_owned(mask))
 
     def _keep_owned(self, mask):
         """keep_only on this rank's own virtual particles."""
@@ -601,20 +638,15 @@ class MatchingDegreeCoupling:
         exchange = self._parallel and self._route is not None
         if exchange:
             force = self._collect(force)
-        if n or exchange:
-            power = np.einsum("id,id->i", force, self._vp_v)
-            if self.transfer == "surface" and exchange:
-                power_transfer = self._facet_transfer_parallel(force, f_nodes)
-            elif self.transfer == "surface":
-                weight, node = self._transfer_points()
-                kernels.spread_weighted(node, weight, np.ascontiguousarray(force), f_nodes)
-                v_transfer = kernels.gather_weighted(node, weight, solid.v)
-                power_transfer = np.einsum("id,id->i", force, v_transfer)
-                self._moved_force = (force, weight, node, self._vp_v - v_transfer)
+        if force is None:
+            force = np.zeros((0, self.dim))
+        if n or exchange or self._feet is not None:
+            if self._feet is not None:
+                # the particles' power on the face at their feet, where it is applied
+                power, power_transfer = self._foot_transfer(f_nodes)
             else:
-                for selected, N, _, start in self._groups:
-                    kernels.spread_forces(solid.cells, selected, N, force, start, f_nodes)
-                power_transfer = power
+                power = np.einsum("id,id->i", force, self._vp_v)
+                power_transfer = self._transfer(force, power, f_nodes, exchange)
             # (the first call switches the solid's external-force stage on, whose kick is
             # collective: under MPI every rank makes it in the same step)
             solid.external_force()[:] += f_nodes
@@ -646,6 +678,22 @@ class MatchingDegreeCoupling:
         if self.count_penetrations:
             self.diagnostics["penetrations"] = self.penetrations()
 
+    def _transfer(self, force, power, f_nodes, exchange):
+        """The reactions on the virtual particles into f_nodes (surface or volume
+        transfer); returns the power of each contribution at its transfer point."""
+        solid = self.solid
+        if self.transfer == "surface" and exchange:
+            return self._facet_transfer_parallel(force, f_nodes)
+        if self.transfer == "surface":
+            weight, node = self._transfer_points()
+            kernels.spread_weighted(node, weight, np.ascontiguousarray(force), f_nodes)
+            v_transfer = kernels.gather_weighted(node, weight, solid.v)
+            self._moved_force = (force, weight, node, self._vp_v - v_transfer)
+            return np.einsum("id,id->i", force, v_transfer)
+        for selected, N, _, start in self._groups:
+            kernels.spread_forces(solid.cells, selected, N, force, start, f_nodes)
+        return power
+
     def _collect(self, force):
         """Reactions on this rank's virtual particles, summed over their copies on all
         ranks (collective); force: one row per received copy (None: none received)."""
@@ -673,15 +721,48 @@ class MatchingDegreeCoupling:
         v_facets = surface.facet_coordinates(self.solid.v).reshape(-1, dim)
         self._moved_force = (force, weight, slot,
                              self._vp_v - kernels.gather_weighted(slot, weight, v_facets))
-        rank, row = surface.owner(slot[:, 0] // nfv)
-        route = route_from_csr(self.comm, np.arange(n + 1), rank)
-        got = forward(route, {"row": row, "w": weight, "f": force}, ["row", "w", "f"])
-        node = surface.facet_nodes[got["row"]]
-        w, f = got["w"], got["f"]
-        kernels.spread_weighted(node, np.ascontiguousarray(w), np.ascontiguousarray(f),
-                                f_nodes)
-        v_transfer = kernels.gather_weighted(node, w, self.solid.v)
-        return np.einsum("id,id->i", f, v_transfer)
+        return self._spread_on_facets(self._vp_facet, weight, force, f_nodes,
+                                      self.surface.facet_nodes)
+
+    def _spread_on_facets(self, facet, weight, force, f_nodes, nodes):
+        """Forces at points of coupling facets of any rank (facet: gathered numbering;
+        weight: those of the facet's nodes, ``nodes``: the surface's facet_nodes or
+        inner_nodes) into f_nodes, each sent to its facet's owner under MPI
+        (collective).
+
+        Returns:
+            (n_added,) power of each contribution this rank added, at its point.
+        """
+        surface = self.surface
+        row = facet
+        if self._parallel:
+            rank, row = surface.owner(facet)
+            route = route_from_csr(self.comm, np.arange(len(facet) + 1), rank)
+            got = forward(route, {"row": row, "w": weight, "f": force}, ["row", "w", "f"])
+            row, weight, force = got["row"], got["w"], got["f"]
+        node = nodes[row]
+        weight, force = np.ascontiguousarray(weight), np.ascontiguousarray(force)
+        kernels.spread_weighted(node, weight, force, f_nodes)
+        v_transfer = kernels.gather_weighted(node, weight, self.solid.v)
+        return np.einsum("id,id->i", force, v_transfer)
+
+    def _foot_transfer(self, f_nodes):
+        """transfer="foot": minus each owned particle's resultant from its virtual
+        particles (``SPHSolver.source_resultant``) onto the face at its foot, into
+        f_nodes (collective under MPI).
+
+        Returns:
+            (power of those reactions at the feet with the face's velocities there, per
+            particle; power of the contributions this rank added, at their points).
+        """
+        rows, force = self._solver.source_resultant or (np.zeros(0, dtype=np.int64),
+                                                        np.zeros((0, self.dim)))
+        facet, weight, slot = self._feet.locate(self._solver.ps.x[rows])
+        reaction = -force
+        v_feet = kernels.gather_weighted(slot, weight, self._feet.velocities)
+        return (np.einsum("id,id->i", reaction, v_feet),
+                self._spread_on_facets(facet, weight, reaction, f_nodes,
+                                       self.surface.inner_nodes))
 
     def _transfer_points(self):
         """Facet-node weights and nodes of each virtual particle's transfer point (its
@@ -731,6 +812,82 @@ class MatchingDegreeCoupling:
         done = self._push_back.diagnostics
         self.diagnostics.update(pushed_back=done["penetrations"],
                                 push_impulse=done["impulse"])
+
+
+class _Feet:
+    """Where particles stand on the coupling face (transfer="foot"): each point's
+    projection on its nearest active facet (by centre), and the weights of that foot on
+    the nodes of the facet's cell (P1 on simplices, the linear part of Q1 on
+    quadrilaterals and hexahedra, as the virtual particles' weights: a load there has no
+    part in the cell's hourglass modes). It holds the cells of every rank's coupling
+    facets, so a rank locates its own particles without communication.
+
+    Args:
+        cells, velocities: (F, nv, dim) coordinates and velocities at the nodes of every
+            coupling facet's cell (``CouplingSurface.cell_coordinates``).
+        surface: the :class:`CouplingSurface` (its facets' vertices in their cells).
+        centre: (A, dim) centres of the active facets.
+        bin_size: bin size of the centre search (the active facets' largest size).
+        active: (A,) the active facets' gathered indices.
+    """
+
+    def __init__(self, cells, velocities, surface, centre, bin_size, active, _located=None):
+        count, nv, dim = cells.shape
+        self.cells, self.surface = cells, surface
+        self.velocities = velocities.reshape(-1, dim)
+        self.centre, self.bin_size, self.active = centre, bin_size, active
+        vertices = surface.facet_vertices
+        nfv = vertices.shape[1]
+        self._facets = np.ascontiguousarray(
+            np.take_along_axis(cells, vertices[:, :, None], axis=1).reshape(-1, dim))
+        self._facet_slots = np.arange(count * nfv, dtype=np.int64).reshape(count, nfv)
+        # the last points located and their feet, shared with the moved copy: a step
+        # locates the same force-pass positions in each of its passes and the transfer
+        self._located = {} if _located is None else _located
+
+    def moved(self, velocities):
+        """The same feet with other cell-node velocities ((F, nv, dim))."""
+        return _Feet(self.cells, velocities, self.surface, self.centre, self.bin_size,
+                     self.active, self._located)
+
+    def locate(self, points):
+        """(facet (n,), weight (n, nv), slot (n, nv)) of each point's foot; slot: rows of
+        :attr:`velocities` (facet x nv + the cell's vertex)."""
+        points = np.ascontiguousarray(points)
+        last = self._located.get("points")
+        if last is not None and last.shape == points.shape and np.array_equal(last, points):
+            return self._located["feet"]
+        feet = self._locate(points)
+        self._located.update(points=points.copy(), feet=feet)
+        return feet
+
+    def _locate(self, points):
+        n = len(points)
+        nearest = np.zeros(n, dtype=np.int64)
+        if n:
+            kernels.nearest_centre(points, self.centre, self.bin_size, nearest)
+        facet = self.active[nearest] if n else np.zeros(0, dtype=np.int64)
+        vertices = self.surface.facet_vertices[facet]
+        nfv = vertices.shape[1]
+        on_facet, facet_slot = np.empty((n, nfv)), np.empty((n, nfv), dtype=np.int64)
+        kernels.facet_transfer(points, self._facets, self._facet_slots, facet, on_facet,
+                               facet_slot)
+        nv = self.cells.shape[1]
+        if self.surface.simplex:
+            weight = np.zeros((n, nv))
+            np.put_along_axis(weight, vertices, on_facet, axis=1)
+        else:
+            # the foot's reference point: vertex a of a tensor cell sits at the bits of a
+            tdim = nv.bit_length() - 1
+            bits = (vertices[:, :, None] >> np.arange(tdim)) & 1
+            weight = linear_weights(np.einsum("nk,nkd->nd", on_facet, bits))
+        slot = facet[:, None] * nv + np.arange(nv)
+        return facet, weight, slot
+
+    def __call__(self, points):
+        """(n, dim) velocity at each point's foot (``Sources.frame``)."""
+        _, weight, slot = self.locate(points)
+        return kernels.gather_weighted(slot, weight, self.velocities)
 
 
 def _pulled_out(x, force, coupling):

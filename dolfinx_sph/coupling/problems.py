@@ -77,12 +77,15 @@ def virtual_pair_time(particles):
 
 
 def block_and_particles(*, size, n, ratio, speed, material, fe_speed=0.0, gap=0.5,
-                        slide=0.0, comm=MPI.COMM_WORLD, distributed=None):
-    """Square FE block [0, size]^2 (n x n quads; left face tag 1, right face tag 2) and a
-    particle block to its right, spacing cell size / ratio, starting ``gap`` spacings from
-    the right face and moving at -speed along x (and at ``slide`` along y, along the face).
+                        slide=0.0, comm=MPI.COMM_WORLD, distributed=None,
+                        cell="quadrilateral"):
+    """Square FE block [0, size]^2 (n x n quads, or triangles; left face tag 1, right face
+    tag 2) and a particle block to its right, spacing cell size / ratio, starting ``gap``
+    spacings from the right face and moving at -speed along x (and at ``slide`` along y,
+    along the face).
 
     Args:
+        cell: "quadrilateral" or "triangle".
         comm: communicator of the mesh and the particles; on more than one rank the
             particles are a :class:`~dolfinx_sph.parallel.DistributedSPH`.
         distributed: see :func:`particle_solver`.
@@ -91,7 +94,7 @@ def block_and_particles(*, size, n, ratio, speed, material, fe_speed=0.0, gap=0.
         (solid, SPHSolver or DistributedSPH, facet tags).
     """
     mesh = dolfinx.mesh.create_rectangle(comm, [[0, 0], [size, size]], [n, n],
-                                         dolfinx.mesh.CellType.quadrilateral)
+                                         getattr(dolfinx.mesh.CellType, cell))
     tags = tag_boundary_facets(mesh, {1: lambda x: np.isclose(x[0], 0.0),
                                       2: lambda x: np.isclose(x[0], size)})
     solid = ExplicitSolid(mesh, material)

@@ -98,6 +98,12 @@ class CouplingSurface:
             ([0], np.cumsum(self.comm.allgather(self.num_local)))).astype(np.int64)
         self.num_global = int(self.offsets[-1])
         self.simplex = is_simplex(solid.cell_name)
+        #: (F, nfv) where each facet's nodes stand among its cell's (:attr:`inner_nodes`),
+        #: over the facets of all ranks
+        local_vertices = np.argmax(self.inner_nodes[:, :, None] == self.facet_nodes[:, None, :],
+                                   axis=1).reshape(-1, nfv)
+        self.facet_vertices = (local_vertices if self.comm.size == 1
+                               else np.vstack(self.comm.allgather(local_vertices)))
 
     def geometry(self, x):
         """Current centre, size, radius and outward normal of every coupling facet.
@@ -144,13 +150,25 @@ class CouplingSurface:
         Returns:
             (F, nfv, gdim) over the facets of all ranks, in the order of :meth:`geometry`.
         """
-        local = np.ascontiguousarray(x[self.facet_nodes])
+        return self._gathered(x, self.facet_nodes)
+
+    def cell_coordinates(self, x):
+        """Nodal vectors at the nodes of every coupling facet's cell (collective).
+
+        Returns:
+            (F, nv, gdim) over the facets of all ranks, each cell's nodes in its vertex
+            order (:attr:`inner_nodes`).
+        """
+        return self._gathered(x, self.inner_nodes)
+
+    def _gathered(self, x, nodes):
+        local = np.ascontiguousarray(x[nodes])
         if self.comm.size == 1:
             return local
-        nfv = self.facet_nodes.shape[1]
-        width = nfv * self.dim
+        count = nodes.shape[1]
+        width = count * self.dim
         counts = (np.diff(self.offsets) * width).tolist()
         displs = (self.offsets[:-1] * width).tolist()
-        out = np.empty((self.num_global, nfv, self.dim))
+        out = np.empty((self.num_global, count, self.dim))
         self.comm.Allgatherv(local, [out, (counts, displs), MPI.DOUBLE])
         return out

@@ -171,6 +171,19 @@ def _row_sums(off, ind, values):
     return out
 
 
+def _framed(sources, off, x, v, vs):
+    """(particle velocities, source velocities) for the pairs (off: CSR offsets over the
+    owned particles) with ``sources``: v and vs as they are, or with a frame
+    (Sources.frame) the paired particles' velocities relative to the frame at their
+    positions x and the sources at rest in it."""
+    if sources is None or sources.frame is None:
+        return v, vs
+    rows = np.flatnonzero(np.diff(off))
+    framed = v.copy()
+    framed[rows] -= sources.frame(x[rows])
+    return framed, np.zeros_like(vs)
+
+
 class Sources:
     """Extra source particles (e.g. FE virtual particles) for one rate evaluation.
 
@@ -212,10 +225,18 @@ class Sources:
             (momentum exact), and its work on their relative motion goes to the internal
             energies, half on each side (the pair work's split), so the energy balance
             still closes. Needs ``normal``.
+        frame: None (the sources move with their own ``v``), or a callable that takes
+            (n, dim) particle positions and returns (n, dim) velocities: in the pair terms
+            of a particle at such a position every source moves with that velocity (e.g.
+            the velocity of the body's face under the particle). The pair terms depend on
+            velocity differences only, so the particle's own velocity is taken relative
+            to it and the sources' as zero. A coupling that returns each particle's
+            resultant from its sources (:attr:`SPHSolver.source_resultant`) to that same
+            point keeps the interface power exact. Not with ``friction``.
     """
 
     def __init__(self, x, v, m, rho, h, c, p, S=None, *, want_energy=False, face=None,
-                 normal=None, reach=0.5, consistent=False, friction=None):
+                 normal=None, reach=0.5, consistent=False, friction=None, frame=None):
         self.x = np.ascontiguousarray(x, dtype=np.float64)
         n, dim = self.x.shape
         self.v = np.ascontiguousarray(v, dtype=np.float64).reshape(n, dim)
@@ -244,6 +265,13 @@ class Sources:
         self.reach = float(reach)
         self.consistent = bool(consistent)
         self.friction = coulomb_coefficient(friction, allow_none=True)
+        if frame is not None and not callable(frame):
+            raise ValueError("Sources: frame must be a callable (positions -> velocities) "
+                             "or None")
+        if frame is not None and self.friction is not None:
+            raise ValueError("Sources: frame and friction cannot be combined: the Coulomb "
+                             "cap acts on the sources' own velocities; drop one")
+        self.frame = frame
         if n and ((self.m <= 0).any() or (self.rho <= 0).any() or (self.h <= 0).any()):
             raise ValueError("Sources: every source needs m > 0, rho > 0 and h > 0")
 
@@ -367,6 +395,10 @@ class SPHSolver:
         #: (n_owned, dim) force the Sources.friction cap took off each owned particle in
         #: the last force pass (None: no friction); the material pass gives its work back
         self.friction_cut = None
+        #: (rows, force): the owned particles with source pairs in the last force pass and
+        #: each one's resultant from the sources, N; only for Sources with a ``frame``
+        #: (None otherwise)
+        self.source_resultant = None
         self._pairs = None  # the force pass's pairs inside the support (PairRecord)
         self._pairs_list = None  # the neighbour list they were recorded over
         self._scatter = None  # ScatterBuffers of the half passes
@@ -521,6 +553,7 @@ class SPHSolver:
             RuntimeError: sources_only without a pass with sources before it.
         """
         self.source_friction, self.friction_cut = (0, 0.0), None
+        self.source_resultant = None
         if sources_only:
             return self._redo_source_forces(sources)
         self._update_neighbours(False)
@@ -652,9 +685,13 @@ class SPHSolver:
             off, ind = pairs
         scale = self._source_scale(ps.x, off, ind, s, s.x[:, :dim])
         acc_before = self.acc.copy() if s.friction is not None else None
+        rows = np.flatnonzero(np.diff(off)) if s.frame is not None else None
+        v, vs = _framed(s, off, ps.x, ps.v, s.v)
+        if rows is not None:
+            acc_rows = self.acc[rows]
         force_pass(self.kernel, dim, no, off, ind,
-                   ps.x, ps.v, ps.m, ps.rho, ps.h, ps.c, self._P, self._R, ps.e, ps.p,
-                   s.x, s.v, s.m, s.rho, s.h, s.c, Ps, Rs, s.e, s.p,
+                   ps.x, v, ps.m, ps.rho, ps.h, ps.c, self._P, self._R, ps.e, ps.p,
+                   s.x, vs, s.m, s.rho, s.h, s.c, Ps, Rs, s.e, s.p,
                    self.alpha, self.beta, use_R, nexp, inv_wdp, self.xsph, 0.0,
                    self.acc, self._de, self._xsph, True, False, query_scale=scale)
         # sources <- owned (reaction): the factor of particle j scales its mass in the pair;
@@ -662,12 +699,14 @@ class SPHSolver:
         # symmetric), kept with the factors for the material pass at these positions
         if acc_before is not None:
             self._coulomb_cap(s, off, ind, self.acc - acc_before)
+        if rows is not None:
+            self.source_resultant = (rows, ps.m[rows, None] * (self.acc[rows] - acc_rows))
         pairs = _SourcePairs(s, off, ind, *transpose_csr(off, ind, len(s)), scale)
         self._source_pairs = pairs
         force = np.zeros((len(s), dim))
         force_pass(self.kernel, dim, len(s), pairs.off_t, pairs.ind_t,
-                   s.x, s.v, s.m, s.rho, s.h, s.c, Ps, Rs, s.e, s.p,
-                   ps.x, ps.v, ps.m, ps.rho, ps.h, ps.c, self._P, self._R, ps.e, ps.p,
+                   s.x, vs, s.m, s.rho, s.h, s.c, Ps, Rs, s.e, s.p,
+                   ps.x, v, ps.m, ps.rho, ps.h, ps.c, self._P, self._R, ps.e, ps.p,
                    self.alpha, self.beta, use_R, nexp, inv_wdp, 0.0, 0.0,
                    force, np.zeros(1), np.zeros((1, dim)), True, True,
                    neighbour_scale=scale)  # its neighbours: owned particles only
@@ -872,9 +911,13 @@ class SPHSolver:
             scale = self._source_scale(x_p, off, ind, s, xs[:, :dim])
             off_t = ind_t = None
         self._source_pairs = None
+        v, vs = _framed(s, off, x_p, ps.v, s.v)
+        # the force pass's frame at its own positions: the old half of the exact pair work
+        v_old, vs_old = _framed(old if xs is not s.x and s.frame is not None else s, off,
+                                x_p, self._v_old, vs_old)
         material_pass(self.kernel, dim, no, off, ind,
-                      x_p, ps.v, ps.h, self._v_old, ps.rho, ps.c, self._P, self._R, ps.p,
-                      xs, s.v, s.m, s.rho, s.h, vs_old, s.c,
+                      x_p, v, ps.h, v_old, ps.rho, ps.c, self._P, self._R, ps.p,
+                      xs, vs, s.m, s.rho, s.h, vs_old, s.c,
                       True, self.has_strength, self.alpha, self.beta, use_R, nexp, inv_wdp,
                       self._work, self._work_dev, self._L, self._drho, True,
                       self._volume_rate, query_scale=scale)
@@ -884,8 +927,8 @@ class SPHSolver:
             # the friction cuts (-f on the particle, +f on the source) take the power
             # -f . (v_i - v_s) over the kick (mid-step velocities, as the pair work): it
             # goes back to the two sides' e, half each
-            relative = (0.5 * (self._v_old[pair_rows] + ps.v[pair_rows])
-                        - 0.5 * (vs_old[ind] + s.v[ind]))
+            relative = (0.5 * (v_old[pair_rows] + v[pair_rows])
+                        - 0.5 * (vs_old[ind] + vs[ind]))
             friction_work = np.einsum("kd,kd->k", friction, relative)
             self._work += 0.5 * np.bincount(pair_rows, weights=friction_work,
                                             minlength=no) / ps.m[:no]
@@ -898,8 +941,8 @@ class SPHSolver:
             Ps, Rs = self._source_arrays(s, use_R, eps)
             s.energy[:] = 0.0
             material_pass(self.kernel, dim, ns, off_t, ind_t,
-                          xs, s.v, s.h, vs_old, s.rho, s.c, Ps, Rs, s.p,
-                          x_p, ps.v, ps.m, ps.rho, ps.h, self._v_old, ps.c,
+                          xs, vs, s.h, vs_old, s.rho, s.c, Ps, Rs, s.p,
+                          x_p, v, ps.m, ps.rho, ps.h, v_old, ps.c,
                           True, False, self.alpha, self.beta, use_R, nexp, inv_wdp,
                           s.energy, np.zeros(ns), np.zeros((ns, 3, 3)), np.zeros(ns),
                           True, False, neighbour_scale=scale)
