@@ -81,6 +81,11 @@ def parse_args(argv=None):
                              "(default: the couplings' own, the particles' for the "
                              "matching degree, the cells' for the plain hybrid; "
                              "docs/coupling.md, \"Choices\")")
+    parser.add_argument("--transfer", choices=("surface", "volume", "foot"), default=None,
+                        help="matching and plain hybrid: where the interface reactions "
+                             "reach the target (default: the couplings' own; 'foot': each "
+                             "particle's resultant at its foot on the face, contact mode "
+                             "without friction; docs/coupling.md, \"Choices\")")
     parser.add_argument("--push-back", action="store_true",
                         help="matching and plain hybrid: move any particle found inside "
                              "a cell after a step back to the surface (the coupling's "
@@ -102,6 +107,8 @@ def parse_args(argv=None):
         parser.error(f"--ratio {args.ratio}: use a spacing ratio in [1, 8] (3 to 6 intended)")
     if args.friction is not None and not (np.isfinite(args.friction) and args.friction >= 0):
         parser.error(f"--friction {args.friction}: give a Coulomb coefficient >= 0")
+    if args.transfer == "foot" and args.friction is not None:
+        parser.error("--transfer foot takes no --friction: drop one of them")
     return args
 
 
@@ -109,7 +116,7 @@ class Scene:
     """The parts of one method's run and the probes that read them."""
 
     def __init__(self, method, dim, resolution, ratio, comm, *, virtual_stress=None,
-                 push_back=False, friction=None):
+                 push_back=False, friction=None, transfer=None):
         self.method, self.dim = method, dim
         self.material = al6061_t6()
         self.cell = 2.0 * RADIUS / resolution
@@ -166,7 +173,7 @@ class Scene:
                         "master-slave": MasterSlaveCoupling}[method]
                 options = {"friction": friction or 0.0} if method == "master-slave" else {
                     "mode": "contact", "virtual_stress": virtual_stress,
-                    "push_back": push_back, "friction": friction}
+                    "push_back": push_back, "friction": friction, "transfer": transfer}
                 couplings = [kind(self.solid, self.particles, self.tags, IMPACT_FACE,
                                   **options)]
         self.couplings = couplings
@@ -243,7 +250,7 @@ def run(method, args, comm):
     """One method's run; returns its summary dict."""
     scene = Scene(method, args.dim, args.resolution, args.ratio, comm,
                   virtual_stress=args.virtual_stress, push_back=args.push_back,
-                  friction=args.friction)
+                  friction=args.friction, transfer=args.transfer)
     folder = os.path.join(args.output, f"{args.dim}d", method)
     os.makedirs(folder, exist_ok=True)
     mesh_out = XDMFOutput(scene.solid, os.path.join(folder, "mesh.xdmf"),
@@ -293,6 +300,7 @@ def run(method, args, comm):
     summary = summarise(scene, history, wall)
     summary["stopped"] = stopped
     summary["friction"] = args.friction
+    summary["transfer"] = args.transfer
     with open(os.path.join(folder, "summary.json"), "w") as out:
         json.dump(summary, out, indent=1)
     snapshot(scene, os.path.join(folder, "snapshot.png"))

@@ -142,3 +142,18 @@ def test_friction_option_reaches_the_couplings_and_is_checked():
         assert all(coupling.friction == 0.2 for coupling in scene.couplings)
     default = demo.Scene("master-slave", 2, args.resolution, args.ratio, MPI.COMM_WORLD)
     assert default.couplings[0].friction == 0.0
+
+
+@serial
+def test_transfer_option_reaches_the_couplings_and_is_checked():
+    """--transfer foot: the matching coupling returns each particle's resultant at its
+    foot; with --friction it is refused before any run (the feet take no friction)."""
+    demo = load_script("demos", "impact_sphere")
+    with pytest.raises(SystemExit):
+        demo.parse_args(["--quick", "--transfer", "foot", "--friction", "0.1"])
+    args = demo.parse_args(["--quick", "--transfer", "foot"])
+    scene = demo.Scene("matching", 2, args.resolution, args.ratio, MPI.COMM_WORLD,
+                       transfer=args.transfer)
+    assert scene.couplings[0].transfer == "foot"
+    default = demo.Scene("matching", 2, args.resolution, args.ratio, MPI.COMM_WORLD)
+    assert default.couplings[0].transfer == "volume"
