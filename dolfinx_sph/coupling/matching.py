@@ -866,7 +866,7 @@ class _Feet:
         nearest = np.zeros(n, dtype=np.int64)
         if n:
             kernels.nearest_centre(points, self.centre, self.bin_size, nearest)
-        facet = self.active[nearest] if n else np.zeros(0, dtype=np.int64)
+        facet = self.active[nearest]
         vertices = self.surface.facet_vertices[facet]
         nfv = vertices.shape[1]
         on_facet, facet_slot = np.empty((n, nfv)), np.empty((n, nfv), dtype=np.int64)

@@ -171,14 +171,18 @@ def _row_sums(off, ind, values):
     return out
 
 
-def _framed(sources, off, x, v, vs):
-    """(particle velocities, source velocities) for the pairs (off: CSR offsets over the
-    owned particles) with ``sources``: v and vs as they are, or with a frame
-    (Sources.frame) the paired particles' velocities relative to the frame at their
-    positions x and the sources at rest in it."""
-    if sources is None or sources.frame is None:
+def _paired_rows(sources, off):
+    """The owned particles with pairs (off: CSR offsets) when ``sources`` has a frame,
+    else None (nothing to shift)."""
+    return np.flatnonzero(np.diff(off)) if sources.frame is not None else None
+
+
+def _framed(sources, rows, x, v, vs):
+    """(particle velocities, source velocities) for the pairs with ``sources``: v and vs
+    as they are, or with a frame (Sources.frame) the velocities of the paired particles
+    ``rows`` relative to the frame at their positions x and the sources at rest in it."""
+    if rows is None or sources is None or sources.frame is None:
         return v, vs
-    rows = np.flatnonzero(np.diff(off))
     framed = v.copy()
     framed[rows] -= sources.frame(x[rows])
     return framed, np.zeros_like(vs)
@@ -685,8 +689,8 @@ class SPHSolver:
             off, ind = pairs
         scale = self._source_scale(ps.x, off, ind, s, s.x[:, :dim])
         acc_before = self.acc.copy() if s.friction is not None else None
-        rows = np.flatnonzero(np.diff(off)) if s.frame is not None else None
-        v, vs = _framed(s, off, ps.x, ps.v, s.v)
+        rows = _paired_rows(s, off)
+        v, vs = _framed(s, rows, ps.x, ps.v, s.v)
         if rows is not None:
             acc_rows = self.acc[rows]
         force_pass(self.kernel, dim, no, off, ind,
@@ -911,10 +915,10 @@ class SPHSolver:
             scale = self._source_scale(x_p, off, ind, s, xs[:, :dim])
             off_t = ind_t = None
         self._source_pairs = None
-        v, vs = _framed(s, off, x_p, ps.v, s.v)
+        rows = _paired_rows(s, off)
+        v, vs = _framed(s, rows, x_p, ps.v, s.v)
         # the force pass's frame at its own positions: the old half of the exact pair work
-        v_old, vs_old = _framed(old if xs is not s.x and s.frame is not None else s, off,
-                                x_p, self._v_old, vs_old)
+        v_old, vs_old = _framed(old if xs is not s.x else s, rows, x_p, self._v_old, vs_old)
         material_pass(self.kernel, dim, no, off, ind,
                       x_p, v, ps.h, v_old, ps.rho, ps.c, self._P, self._R, ps.p,
                       xs, vs, s.m, s.rho, s.h, vs_old, s.c,
