@@ -217,6 +217,8 @@ def test_bad_input_names_the_fix():
     feet = MatchingDegreeCoupling(solid, sph, tags, 2, transfer="foot", mode="contact")
     with pytest.raises(ValueError, match="the scene's only virtual-particle coupling"):
         Simulation(solid=solid, particles=sph, couplings=[feet, coupling])
+    with pytest.raises(ValueError, match="pass 'quadrilateral' or 'triangle'"):
+        scene(cell="hexahedron")
     mesh = solid.mesh
     fdim = mesh.topology.dim - 1
     interior = dolfinx.mesh.locate_entities(mesh, fdim, lambda x: np.isclose(x[0], 0.5 * SIZE))

@@ -93,6 +93,9 @@ def block_and_particles(*, size, n, ratio, speed, material, fe_speed=0.0, gap=0.
     Returns:
         (solid, SPHSolver or DistributedSPH, facet tags).
     """
+    if cell not in ("quadrilateral", "triangle"):
+        raise ValueError(f"block_and_particles: cell = {cell!r}; pass 'quadrilateral' or "
+                         "'triangle'")
     mesh = dolfinx.mesh.create_rectangle(comm, [[0, 0], [size, size]], [n, n],
                                          getattr(dolfinx.mesh.CellType, cell))
     tags = tag_boundary_facets(mesh, {1: lambda x: np.isclose(x[0], 0.0),
