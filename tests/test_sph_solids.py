@@ -102,7 +102,7 @@ def test_a_frame_moves_every_source_of_a_particle_with_it():
     velocity at that particle. A frame of one uniform velocity U gives the forces,
     reactions, rates and pair work of the sources moving with U (the pair terms depend on
     velocity differences only), and source_resultant holds each paired particle's
-    resultant from the sources."""
+    resultant from the sources. The particles' velocities are left as they were."""
     setup = two_blocks_2d(n=8, gap_dx=0.0)
     ps = setup.solver().ps
     ps.v[:, 1] = 0.3 * np.sin(300.0 * ps.x[:, 0])
@@ -111,19 +111,28 @@ def test_a_frame_moves_every_source_of_a_particle_with_it():
     args = (ps.x[src], np.tile(U, (int(src.sum()), 1)), ps.m[src], ps.rho[src], ps.h[src],
             ps.c[src], ps.p[src], ps.S[src])
     results = []
+
+    def by_id(particles, values):  # the list build reorders the particles
+        return values[np.argsort(particles.gid)]
+
     for frame in (None, lambda x: np.tile(U, (len(x), 1))):
         solver = SPHSolver(ps.select(~src), setup.table, alpha=1.0, beta=2.0)
         moving = list(args)
         if frame is not None:
             moving[1] = np.zeros_like(args[1])  # ignored: the frame gives the velocities
         sources = Sources(*moving, want_energy=True, frame=frame)
+        v_before = by_id(solver.ps, solver.ps.v)
         reaction = solver.compute_forces(sources=sources)
+        # the passes shift the paired rows in place: they are put back bit for bit
+        assert np.array_equal(by_id(solver.ps, solver.ps.v), v_before)
         acc = solver.acc.copy()
         resultant = solver.source_resultant
         solver.kick_drift(1e-8)
+        v_before = by_id(solver.ps, solver.ps.v)
         moved = Sources(*moving, want_energy=True, frame=frame)
         moved.previous = sources
         solver.update_material(1e-8, sources=moved)
+        assert np.array_equal(by_id(solver.ps, solver.ps.v), v_before)
         results.append((reaction, acc, resultant, solver.ps.e.copy(), moved.energy.copy()))
     (r0, a0, none, e0, s0), (r1, a1, (rows, force), e1, s1) = results
     assert none is None

@@ -16,6 +16,7 @@ without artificial stress its tensor and pair term are skipped, XSPH and h evolu
 off unless asked for.
 """
 
+import contextlib
 import logging
 import math
 import time
@@ -177,15 +178,22 @@ def _paired_rows(sources, off):
     return np.flatnonzero(np.diff(off)) if sources.frame is not None else None
 
 
+@contextlib.contextmanager
 def _framed(sources, rows, x, v, vs):
     """(particle velocities, source velocities) for the pairs with ``sources``: v and vs
     as they are, or with a frame (Sources.frame) the velocities of the paired particles
-    ``rows`` relative to the frame at their positions x and the sources at rest in it."""
+    ``rows`` made relative to the frame at their positions x and the sources at rest in
+    it. Those rows are shifted in place (O(paired particles), not a copy of v) and put
+    back bit for bit when the block ends."""
     if rows is None or sources is None or sources.frame is None:
-        return v, vs
-    framed = v.copy()
-    framed[rows] -= sources.frame(x[rows])
-    return framed, np.zeros_like(vs)
+        yield v, vs
+        return
+    kept = v[rows]
+    v[rows] -= sources.frame(x[rows])
+    try:
+        yield v, np.zeros_like(vs)
+    finally:
+        v[rows] = kept
 
 
 class Sources:
@@ -690,30 +698,29 @@ class SPHSolver:
         scale = self._source_scale(ps.x, off, ind, s, s.x[:, :dim])
         acc_before = self.acc.copy() if s.friction is not None else None
         rows = _paired_rows(s, off)
-        v, vs = _framed(s, rows, ps.x, ps.v, s.v)
-        if rows is not None:
-            acc_rows = self.acc[rows]
-        force_pass(self.kernel, dim, no, off, ind,
-                   ps.x, v, ps.m, ps.rho, ps.h, ps.c, self._P, self._R, ps.e, ps.p,
-                   s.x, vs, s.m, s.rho, s.h, s.c, Ps, Rs, s.e, s.p,
-                   self.alpha, self.beta, use_R, nexp, inv_wdp, self.xsph, 0.0,
-                   self.acc, self._de, self._xsph, True, False, query_scale=scale)
-        # sources <- owned (reaction): the factor of particle j scales its mass in the pair;
-        # the same pairs seen from the sources (the pair criterion and the gate are
-        # symmetric), kept with the factors for the material pass at these positions
-        if acc_before is not None:
-            self._coulomb_cap(s, off, ind, self.acc - acc_before)
-        if rows is not None:
-            self.source_resultant = (rows, ps.m[rows, None] * (self.acc[rows] - acc_rows))
-        pairs = _SourcePairs(s, off, ind, *transpose_csr(off, ind, len(s)), scale)
-        self._source_pairs = pairs
-        force = np.zeros((len(s), dim))
-        force_pass(self.kernel, dim, len(s), pairs.off_t, pairs.ind_t,
-                   s.x, vs, s.m, s.rho, s.h, s.c, Ps, Rs, s.e, s.p,
-                   ps.x, v, ps.m, ps.rho, ps.h, ps.c, self._P, self._R, ps.e, ps.p,
-                   self.alpha, self.beta, use_R, nexp, inv_wdp, 0.0, 0.0,
-                   force, np.zeros(1), np.zeros((1, dim)), True, True,
-                   neighbour_scale=scale)  # its neighbours: owned particles only
+        acc_rows = None if rows is None else self.acc[rows]
+        with _framed(s, rows, ps.x, ps.v, s.v) as (v, vs):
+            force_pass(self.kernel, dim, no, off, ind,
+                       ps.x, v, ps.m, ps.rho, ps.h, ps.c, self._P, self._R, ps.e, ps.p,
+                       s.x, vs, s.m, s.rho, s.h, s.c, Ps, Rs, s.e, s.p,
+                       self.alpha, self.beta, use_R, nexp, inv_wdp, self.xsph, 0.0,
+                       self.acc, self._de, self._xsph, True, False, query_scale=scale)
+            # sources <- owned (reaction): the factor of particle j scales its mass in the pair;
+            # the same pairs seen from the sources (the pair criterion and the gate are
+            # symmetric), kept with the factors for the material pass at these positions
+            if acc_before is not None:
+                self._coulomb_cap(s, off, ind, self.acc - acc_before)
+            if rows is not None:
+                self.source_resultant = (rows, ps.m[rows, None] * (self.acc[rows] - acc_rows))
+            pairs = _SourcePairs(s, off, ind, *transpose_csr(off, ind, len(s)), scale)
+            self._source_pairs = pairs
+            force = np.zeros((len(s), dim))
+            force_pass(self.kernel, dim, len(s), pairs.off_t, pairs.ind_t,
+                       s.x, vs, s.m, s.rho, s.h, s.c, Ps, Rs, s.e, s.p,
+                       ps.x, v, ps.m, ps.rho, ps.h, ps.c, self._P, self._R, ps.e, ps.p,
+                       self.alpha, self.beta, use_R, nexp, inv_wdp, 0.0, 0.0,
+                       force, np.zeros(1), np.zeros((1, dim)), True, True,
+                       neighbour_scale=scale)  # its neighbours: owned particles only
         if acc_before is not None:
             _, shares = self._friction_shares(off, ind)
             for d in range(dim):
@@ -916,44 +923,45 @@ class SPHSolver:
             off_t = ind_t = None
         self._source_pairs = None
         rows = _paired_rows(s, off)
-        v, vs = _framed(s, rows, x_p, ps.v, s.v)
         # the force pass's frame at its own positions: the old half of the exact pair work
-        v_old, vs_old = _framed(old if xs is not s.x else s, rows, x_p, self._v_old, vs_old)
-        material_pass(self.kernel, dim, no, off, ind,
-                      x_p, v, ps.h, v_old, ps.rho, ps.c, self._P, self._R, ps.p,
-                      xs, vs, s.m, s.rho, s.h, vs_old, s.c,
-                      True, self.has_strength, self.alpha, self.beta, use_R, nexp, inv_wdp,
-                      self._work, self._work_dev, self._L, self._drho, True,
-                      self._volume_rate, query_scale=scale)
-        friction_work = None
-        if self.friction_cut is not None:
-            pair_rows, friction = self._friction_shares(off, ind)
-            # the friction cuts (-f on the particle, +f on the source) take the power
-            # -f . (v_i - v_s) over the kick (mid-step velocities, as the pair work): it
-            # goes back to the two sides' e, half each
-            relative = (0.5 * (v_old[pair_rows] + v[pair_rows])
-                        - 0.5 * (vs_old[ind] + vs[ind]))
-            friction_work = np.einsum("kd,kd->k", friction, relative)
-            self._work += 0.5 * np.bincount(pair_rows, weights=friction_work,
-                                            minlength=no) / ps.m[:no]
-        if s.energy is not None:
-            # the same pairs seen from the sources (their stress, the particles' motion)
-            ns = len(s)
-            if off_t is None:
-                off_t, ind_t = transpose_csr(off, ind, ns)
-            # the sources' stress enters only this pass (their energy)
-            Ps, Rs = self._source_arrays(s, use_R, eps)
-            s.energy[:] = 0.0
-            material_pass(self.kernel, dim, ns, off_t, ind_t,
-                          xs, vs, s.h, vs_old, s.rho, s.c, Ps, Rs, s.p,
-                          x_p, v, ps.m, ps.rho, ps.h, v_old, ps.c,
-                          True, False, self.alpha, self.beta, use_R, nexp, inv_wdp,
-                          s.energy, np.zeros(ns), np.zeros((ns, 3, 3)), np.zeros(ns),
-                          True, False, neighbour_scale=scale)
-            if friction_work is not None:
-                s.energy += 0.5 * np.bincount(ind, weights=friction_work,
-                                              minlength=ns) / s.m
-            s.energy *= self._dt_kick  # over the same interval as the particles' e
+        with (_framed(s, rows, x_p, ps.v, s.v) as (v, vs),
+              _framed(old if xs is not s.x else s, rows, x_p, self._v_old, vs_old)
+              as (v_old, vs_old)):
+            material_pass(self.kernel, dim, no, off, ind,
+                          x_p, v, ps.h, v_old, ps.rho, ps.c, self._P, self._R, ps.p,
+                          xs, vs, s.m, s.rho, s.h, vs_old, s.c,
+                          True, self.has_strength, self.alpha, self.beta, use_R, nexp, inv_wdp,
+                          self._work, self._work_dev, self._L, self._drho, True,
+                          self._volume_rate, query_scale=scale)
+            friction_work = None
+            if self.friction_cut is not None:
+                pair_rows, friction = self._friction_shares(off, ind)
+                # the friction cuts (-f on the particle, +f on the source) take the power
+                # -f . (v_i - v_s) over the kick (mid-step velocities, as the pair work): it
+                # goes back to the two sides' e, half each
+                relative = (0.5 * (v_old[pair_rows] + v[pair_rows])
+                            - 0.5 * (vs_old[ind] + vs[ind]))
+                friction_work = np.einsum("kd,kd->k", friction, relative)
+                self._work += 0.5 * np.bincount(pair_rows, weights=friction_work,
+                                                minlength=no) / ps.m[:no]
+            if s.energy is not None:
+                # the same pairs seen from the sources (their stress, the particles' motion)
+                ns = len(s)
+                if off_t is None:
+                    off_t, ind_t = transpose_csr(off, ind, ns)
+                # the sources' stress enters only this pass (their energy)
+                Ps, Rs = self._source_arrays(s, use_R, eps)
+                s.energy[:] = 0.0
+                material_pass(self.kernel, dim, ns, off_t, ind_t,
+                              xs, vs, s.h, vs_old, s.rho, s.c, Ps, Rs, s.p,
+                              x_p, v, ps.m, ps.rho, ps.h, v_old, ps.c,
+                              True, False, self.alpha, self.beta, use_R, nexp, inv_wdp,
+                              s.energy, np.zeros(ns), np.zeros((ns, 3, 3)), np.zeros(ns),
+                              True, False, neighbour_scale=scale)
+                if friction_work is not None:
+                    s.energy += 0.5 * np.bincount(ind, weights=friction_work,
+                                                  minlength=ns) / s.m
+                s.energy *= self._dt_kick  # over the same interval as the particles' e
 
     def _image_material_pass(self, inv_wdp):
         """Add the pair work and kinematic rates with the images of the force pass."""
