@@ -11,6 +11,8 @@ import pytest
 from mpi4py import MPI
 
 from dolfinx_sph.parallel.sph_step import DistributedSPH
+from dolfinx_sph.sph import SPHSolver, SymmetryPlane
+from dolfinx_sph.sph.kernels import SUPPORT
 from dolfinx_sph.sph.problems import sod_shock_tube, two_blocks_2d
 
 COMM = MPI.COMM_WORLD
@@ -86,3 +88,37 @@ def test_collision_conserves_momentum():
     scale = COMM.allreduce(float(np.sum(ps.m[owned] * np.linalg.norm(ps.v[owned], axis=1))))
     assert np.max(np.abs(sums["momentum"] - p0)) <= 1e-12 * scale
     assert sph.layer.counters["rebuild"] > 1
+
+
+def test_symmetry_planes_across_ranks():
+    """One block hitting a symmetry plane at x = 0, distributed, equals the two blocks of
+    the mirror problem run serially; both sit on a plane at y = 0, which the particles of
+    two ranks or more reach (the partition cuts along x first). Each rank mirrors its
+    owned and ghost particles: a particle's images within its support are images of
+    particles within its support."""
+    setup = two_blocks_2d(n=10)
+    floor = SymmetryPlane(axis=1, position=0.0)
+    full = SPHSolver(setup.particles, setup.table, symmetry=[floor], **setup.options)
+    half_particles = setup.particles.select(setup.particles.x[:, 0] > 0.0)
+    half = DistributedSPH(COMM, on_rank0(half_particles), setup.table,
+                          symmetry=[SymmetryPlane(axis=0, position=0.0), floor],
+                          **setup.options)
+    while full.time < setup.t_end:
+        dt = full.stable_dt()
+        full.step(dt)
+        half.step(dt)
+    fields = half.gather(FIELDS + ("gid",))
+    ps = half.solver.ps
+    reach = SUPPORT * float(ps.h.max())
+    on_floor = bool(np.any(ps.x[: ps.n_owned, 1] < reach))
+    # the floor's images were made on both sides of a rank boundary (collectives first:
+    # a failed assertion on rank 0 then leaves no rank waiting)
+    assert COMM.allreduce(int(on_floor)) >= min(COMM.size, 2)
+    if COMM.rank == 0:
+        order = {int(g): k for k, g in enumerate(full.ps.gid[: full.ps.n_owned])}
+        idx = np.array([order[int(g)] for g in fields["gid"]])
+        worst = {name: relative_difference(fields[name], getattr(full.ps, name)[idx])
+                 for name in FIELDS}
+        assert max(worst.values()) < 1e-9, worst
+        # the block, sent at -speed towards the plane, bounced off it
+        assert fields["v"][:, 0].mean() > 0.25 * setup.info["speed"]
