@@ -243,14 +243,17 @@ def test_fe_only_and_particles_only_scenes_run():
     assert sim.step_count > 0 and sim.t == pytest.approx(1e-7)
 
 
-@pytest.mark.parametrize("ratio, width", [(0.25, 48), (0.5, 48), (1.0, 24), (2.0, 24)])
+@pytest.mark.parametrize("ratio, width", [(0.25, 48), (0.5, 48), (1.0, 24), (2.0, 24),
+                                          (4.0, 48), (8.0, 48)])
 def test_transmission_reflects_less_than_two_percent(ratio, width):
-    """Pulse from the FE side through an FE|SPH interface in one material (16-spacing
-    ramps, the all-FE reference at the coupled step). Measured R = 0.012 / 0.012 / 0.011 /
-    0.010, T = 1.009 / 1.006 / 1.014 / 1.016 at L/dx = 0.25 / 0.5 / 1 / 2. The cells finer
-    than the spacing need the kernel-sum consistency of the virtual pairs (without it
-    R = 0.027 / 0.023 at width 24) and a bar 48 spacings wide (at 24: T = 1.022 / 1.020,
-    the narrow particle half's free faces; docs/coupling.md)."""
+    """Pulse from the FE side through an FE|SPH interface in one material (ramps of 16
+    spacings of the coarser side, the all-FE reference at the coupled step). Measured
+    R = 0.012 / 0.012 / 0.011 / 0.010 / 0.0081 / 0.0058, T = 1.009 / 1.006 / 1.014 / 1.016
+    / 1.0055 / 1.0069 at L/dx = 0.25 / 0.5 / 1 / 2 / 4 / 8. The cells finer than the
+    spacing need the kernel-sum consistency of the virtual pairs (without it R = 0.027 /
+    0.023 at width 24), and the ratios away from 1 a bar 48 spacings wide (at 24: T =
+    1.022 / 1.020 at 0.25 / 0.5 and 1.020 / 1.021 at 4 / 8, the narrow particle half's
+    free faces over the long path of the long pulses; docs/coupling.md)."""
     result = transmission(ratio, side="fe", ramp=16.0, width=width)
     assert result["reflected"] <= 0.02
     assert result["transmitted"] == pytest.approx(1.0, abs=0.02)
