@@ -243,8 +243,16 @@ def test_fe_only_and_particles_only_scenes_run():
     assert sim.step_count > 0 and sim.t == pytest.approx(1e-7)
 
 
-@pytest.mark.parametrize("ratio, width", [(0.25, 48), (0.5, 48), (1.0, 24), (2.0, 24),
-                                          (4.0, 48), (8.0, 48)])
+#: The transmission bars far from L/dx = 1 take 20-90 s a run; on 3 ranks (this file's
+#: partition check, oversubscribed on 2 cores) only the cheaper ratios run: the
+#: distributed bar is the same code at every ratio, and n = 2 runs them all.
+TWO_RANKS_AT_MOST = pytest.mark.skipif(COMM.size > 2, reason="a 20-90 s bar: n <= 2 only")
+
+
+@pytest.mark.parametrize("ratio, width", [
+    pytest.param(0.25, 48, marks=TWO_RANKS_AT_MOST), (0.5, 48), (1.0, 24), (2.0, 24),
+    pytest.param(4.0, 48, marks=TWO_RANKS_AT_MOST),
+    pytest.param(8.0, 48, marks=TWO_RANKS_AT_MOST)])
 def test_transmission_reflects_less_than_two_percent(ratio, width):
     """Pulse from the FE side through an FE|SPH interface in one material (ramps of 16
     spacings of the coarser side, the all-FE reference at the coupled step). Measured
@@ -264,13 +272,16 @@ def test_transmission_reflects_less_than_two_percent(ratio, width):
 ELASTIC_WAVE_VISCOSITY = (0.1, 0.2)
 
 
-@pytest.mark.parametrize("ratio", [1.0, 2.0])
+@pytest.mark.parametrize("ratio", [pytest.param(0.25, marks=TWO_RANKS_AT_MOST), 0.5, 1.0, 2.0,
+                                   pytest.param(4.0, marks=TWO_RANKS_AT_MOST),
+                                   pytest.param(8.0, marks=TWO_RANKS_AT_MOST)])
 def test_pulse_from_the_sph_side_crosses(ratio):
     """The same bar with the pulse launched by a particle wall at the far end of the SPH
     half (reference: the all-SPH bar at the coupled step), the particles' artificial
-    viscosity set for an elastic wave. Measured R = 0.0038 / 0.0128, T = 0.986 / 0.987 at
-    L/dx = 1 / 2 (with the shock defaults T = 0.956 / 0.971: the viscosity's own plateau
-    decay before the interface; docs/coupling.md)."""
+    viscosity set for an elastic wave. Measured R = 0.0031 / 0.0032 / 0.0038 / 0.0128 /
+    0.0180 / 0.0178, T = 0.981 / 0.984 / 0.986 / 0.987 / 0.988 / 0.986 at L/dx = 0.25 /
+    0.5 / 1 / 2 / 4 / 8 (with the shock defaults T = 0.956 / 0.971 at 1 / 2: the
+    viscosity's own plateau decay before the interface; docs/coupling.md)."""
     result = transmission(ratio, side="sph", ramp=16.0, width=24,
                           viscosity=ELASTIC_WAVE_VISCOSITY)
     assert result["reflected"] <= 0.02
