@@ -279,7 +279,7 @@ def test_pulse_from_the_sph_side_crosses(ratio):
     """The same bar with the pulse launched by a particle wall at the far end of the SPH
     half (reference: the all-SPH bar at the coupled step), the particles' artificial
     viscosity set for an elastic wave. Measured R = 0.0031 / 0.0032 / 0.0038 / 0.0128 /
-    0.0180 / 0.0178, T = 0.981 / 0.984 / 0.986 / 0.987 / 0.988 / 0.986 at L/dx = 0.25 /
+    0.0178 / 0.0177, T = 0.981 / 0.984 / 0.986 / 0.987 / 0.988 / 0.986 at L/dx = 0.25 /
     0.5 / 1 / 2 / 4 / 8 (with the shock defaults T = 0.956 / 0.971 at 1 / 2: the
     viscosity's own plateau decay before the interface; docs/coupling.md)."""
     result = transmission(ratio, side="sph", ramp=16.0, width=24,
