@@ -50,20 +50,3 @@ def share_cores(comm):
         logger.info("%d ranks per node: %d numba threads each", ranks_on_node, threads)
     return threads
 
-
-def parallel_and_serial(func):
-    """Two cached numba builds of ``func``: (parallel=True, one thread).
-
-    numba's cache keys a function by its name and line, not by its options, so the two
-    builds of one function would load each other's code (numba issue 6845); the serial
-    build is made from a copy of ``func`` named ``<name>_serial``.
-    """
-    import types
-
-    from numba import njit
-
-    serial = types.FunctionType(func.__code__, func.__globals__, func.__name__ + "_serial",
-                                func.__defaults__, func.__closure__)
-    serial.__qualname__ = func.__qualname__ + "_serial"
-    serial.__doc__ = func.__doc__
-    return njit(parallel=True, cache=True)(func), njit(cache=True)(serial)

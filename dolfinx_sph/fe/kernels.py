@@ -15,6 +15,7 @@ import types
 import numba
 import numpy as np
 
+from dolfinx_sph._jit import specialisation
 from dolfinx_sph.materials import (eos_pressure_sound_speed, longitudinal_wave_speed,
                                    update_point)
 from dolfinx_sph.materials.layout import FAILURE_NONE, KIND_FAILURE, P_G
@@ -128,15 +129,7 @@ def cell_kernels(cell_name):
         ``hourglass_coefficients``, ``internal_force`` and ``cell_pass`` (see their
         docstrings).
     """
-    def kernel(fn):
-        # numba keys a closure's disk cache on the pickled closure variables, and a
-        # dispatcher pickles with a uuid drawn per process: without a fixed name the
-        # kernels that call other kernels would recompile in every process (~20 s)
-        dispatcher = numba.njit(cache=True)(fn)
-        if hasattr(dispatcher, "_set_uuid"):
-            dispatcher._set_uuid(f"{__name__}.{cell_name}.{fn.__name__}")
-        return dispatcher
-
+    kernel = specialisation(cell_name)
     DN = reference_gradients(cell_name)
     WEIGHT = reference_volume(cell_name)
     BASE = hourglass_base_vectors(cell_name)

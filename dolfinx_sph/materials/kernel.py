@@ -7,7 +7,7 @@ See docs/architecture.md, "The material-point contract". The caller has already 
 import numpy as np
 from numba import njit, prange
 
-from .._threads import parallel_and_serial
+from .._jit import parallel_and_serial
 from .eos import eos_pressure_sound_speed
 from .failure import jc_failure_strain
 from .layout import (FAILURE_JOHNSON_COOK, FAILURE_NONE, J2_H, J2_Y0, JC_A, JC_B, JC_C,

@@ -42,8 +42,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from .._threads import parallel_and_serial
-from .kernels import SUPPORT, dshape_over_q, kernel_norm, shape
+from .._jit import parallel_and_serial, specialisation
+from .kernels import SUPPORT, build_tag, dshape_over_q, kernel_norm, shape
 
 #: (r / h_ij)^2 at the edge of the support: pairs beyond it (the list's skin) are skipped.
 _SUPPORT2 = SUPPORT * SUPPORT
@@ -239,14 +239,17 @@ def specialised(kind, dim):
     """The pair passes compiled for one kernel and dimension.
 
     ``kind`` and ``dim`` are compile-time constants of the returned functions (closure
-    variables), so the dimension branches are folded and the short loops unrolled; numba
-    caches each specialisation separately (the closure values are part of the cache key).
+    variables), so the dimension branches are folded and the short loops unrolled. Each
+    specialisation is named after them (:func:`dolfinx_sph._jit.specialisation`), so that
+    numba caches and links it apart from the others.
 
     Returns:
         (force_pass, material_pass, density_sum) njit functions; their arguments are
         those of the module-level wrappers without ``kind, dim``.
     """
-    @njit(parallel=True, cache=True)
+    jit = specialisation(build_tag(kind, dim), parallel=True)
+
+    @jit
     def force_pass(nq, offsets, indices,
                    xq, vq, mq, rhoq, hq, cq, Pq, Rq, eq, pq,
                    xn, vn, mn, rhon, hn, cn, Pn, Rn, en, pn,
@@ -405,7 +408,7 @@ def specialised(kind, dim):
                 if dim == 3:
                     xsph[i, 2] += xsph_eps * x2
 
-    @njit(parallel=True, cache=True)
+    @jit
     def material_pass(nq, offsets, indices,
                       xq, vq, hq, voq, rhoq, cq, Pq, Rq, pq,
                       xn, vn, mn, rhon, hn, von, cn,
@@ -569,7 +572,7 @@ def specialised(kind, dim):
                 # P = -p/rho^2 I + S/rho^2: the deviatoric part adds back the pressure term
                 work_dev[i] += f * (wp + pq[i] / (rhoq[i] * rhoq[i]) * tr)
 
-    @njit(parallel=True, cache=True)
+    @jit
     def density_sum(nq, offsets, indices, xq, hq, xn, mn, hn, out):
         """out[i] += sum_j m_j W_ij over the listed neighbours j (no self term), i < nq."""
         norm = kernel_norm(kind, dim)

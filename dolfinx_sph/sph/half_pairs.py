@@ -26,8 +26,9 @@ import numba
 import numpy as np
 from numba import njit, prange
 
+from .._jit import specialisation
 from .equations import _SUPPORT2, _matvec, _pair_terms, _stress_factor, _sym_matvec, _upper
-from .kernels import kernel_norm, shape
+from .kernels import build_tag, kernel_norm, shape
 
 
 @njit(parallel=True, cache=True)
@@ -157,8 +158,9 @@ def specialised(kind, dim):
         (force_pass, material_pass) njit functions.
     """
     work_at, grad_at = rate_columns(dim)
+    tag = build_tag(kind, dim)
 
-    @njit(parallel=True, cache=True)
+    @specialisation(tag, parallel=True)
     def force_pass(nq, offsets, indices, bounds, x, v, m, rho, h, c, P, R, e, p,
                    alpha, beta, use_R, n_exp, inv_wdp, xsph_eps, alpha_u,
                    acc, de, xsph, f_buf, de_buf, xs_buf,
@@ -307,7 +309,7 @@ def specialised(kind, dim):
 
     # contract: the products and sums fuse into FMAs (no reassociation); this pass only
     # feeds rates and the pair work, not the momentum of the force pass
-    @njit(parallel=True, cache=True, fastmath={"contract"})
+    @specialisation(tag, parallel=True, fastmath={"contract"})
     def material_pass(nq, offsets, indices, bounds, x, v, vo, m, rho, vol, h, c, P, R, p,
                       do_work, full_L, alpha, beta, use_R, n_exp, inv_wdp,
                       work, work_dev, L, drho, volume_rate, rates,

@@ -28,6 +28,13 @@ SUPPORT = 2.0
 
 KERNEL_NAMES = {"cubic_spline": CUBIC_SPLINE, "wendland_c2": WENDLAND_C2}
 
+
+def build_tag(kind, dim):
+    """The tag of the passes compiled for kernel code ``kind`` in ``dim`` dimensions
+    ("wendland_c2_3d"), for :func:`dolfinx_sph._jit.specialisation`."""
+    name = next(name for name, code in KERNEL_NAMES.items() if code == kind)
+    return f"{name}_{dim}d"
+
 _CUBIC_NORM = np.array([2.0 / 3.0, 10.0 / (7.0 * math.pi), 1.0 / math.pi])
 _WENDLAND_NORM = np.array([5.0 / 8.0, 7.0 / (4.0 * math.pi), 21.0 / (16.0 * math.pi)])
 

@@ -30,7 +30,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from .._threads import parallel_and_serial
+from .._jit import parallel_and_serial
 from .half_pairs import upper_pairs
 from .kernels import SUPPORT
 
