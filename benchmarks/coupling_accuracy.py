@@ -25,6 +25,12 @@ against resolution and against wall time) to ``docs/report/`` or ``--output``; t
 line printed is one JSON object with the finest resolution's errors, wall times and
 coupling shares per method.
 
+``--ratios`` runs issue 4's transmission cases alone, as the tests run them
+(``coupling.problems.TRANSMISSION_CASES``: L/dx = 0.25 ... 8, the pulse from either side,
+ramps of 16 spacings) with each of the three couplings, and writes
+``coupling_transmission_ratios_fe.csv`` and ``coupling_transmission_ratios_sph.csv`` and
+their PNGs; the last line holds R and T per method and L/dx.
+
 ``--hourglass-stiffness Q`` runs the Hertz case alone with the FE bodies' stiffness
 hourglass control (``ExplicitSolid(hourglass=0, hourglass_stiffness=Q)``) and writes
 ``coupling_hertz_stiffness.csv`` and its PNG; ``--hourglass-stiffness elastic`` the same
@@ -33,6 +39,7 @@ with the control from the elastic moduli, ``coupling_hertz_elastic.csv``.
 Run (serially, as the published figures were):
     /usr/bin/python3 benchmarks/coupling_accuracy.py            # about 10 minutes
     /usr/bin/python3 benchmarks/coupling_accuracy.py --quick    # two resolutions, a minute
+    /usr/bin/python3 benchmarks/coupling_accuracy.py --ratios   # about 20 minutes
     /usr/bin/python3 benchmarks/coupling_accuracy.py --hourglass-stiffness 0.1
     /usr/bin/python3 benchmarks/coupling_accuracy.py --hourglass-stiffness elastic
 """
@@ -49,7 +56,8 @@ from mpi4py import MPI
 from report import (case_hertz, hourglass_stiffness_arg, machine, plot_case, summarise_case,
                     transmission_row, write_csv)
 
-from dolfinx_sph.coupling.problems import HOLD, RAMP, transmission
+from dolfinx_sph.coupling.problems import (HOLD, RAMP, TRANSMISSION_CASES, transmission,
+                                           transmission_case)
 
 #: Bar of the transmission case: L/dx, bar width in spacings, particle spacing (m).
 TRANSMISSION_RATIO, TRANSMISSION_WIDTH, TRANSMISSION_DX = 2.0, 24, 1.0e-3
@@ -63,7 +71,7 @@ TRANSMISSION_METHODS = {"matching": "matching", "plain hybrid": "hybrid",
 SHARE_GOAL = 0.15
 
 
-def transmission_case(resolutions):
+def transmission_sweep(resolutions):
     rows = []
     for coupling in TRANSMISSION_METHODS.values():  # the numba compilations, untimed
         transmission(TRANSMISSION_RATIO, coupling=coupling, ramp=resolutions[0],
@@ -79,6 +87,30 @@ def transmission_case(resolutions):
             "title": f"FE|SPH bar at L/dx = {TRANSMISSION_RATIO:g}: reflection against "
                      "wall time",
             "resolution_label": "spacings per ramp", "converge": True,
+            "metrics": [("reflected", "reflection |sigma_R / sigma_I|", 0.0),
+                        ("transmission_error", "|T - 1|", 0.0)],
+            "rows": rows}
+
+
+def ratio_case(side):
+    """Issue 4's transmission cases from one side (``TRANSMISSION_CASES``, as the tests
+    run them), every L/dx, for each coupling."""
+    widths, _ = TRANSMISSION_CASES[side]
+    ratios = sorted(widths)
+    for coupling in TRANSMISSION_METHODS.values():  # the numba compilations, untimed
+        transmission(1.0, side=side, coupling=coupling, width=8)
+    rows = []
+    for label, coupling in TRANSMISSION_METHODS.items():
+        for ratio in ratios:
+            rows.append(transmission_row(label, ratio,
+                                         transmission_case(ratio, side, coupling=coupling)))
+            row = rows[-1]
+            print(f"from {side:3s} {label:13s} L/dx {ratio:<5g} R {row['reflected']:.4f}  "
+                  f"T {row['transmitted']:.4f}  wall {row['wall_time']:.1f} s", flush=True)
+    return {"name": f"coupling_transmission_ratios_{side}",
+            "title": f"FE|SPH bar, pulse from the {side.upper()} side: reflection and "
+                     "transmission against L/dx (ramps of 16 spacings)",
+            "resolution_label": "L/dx", "converge": False, "headline": "worst",
             "metrics": [("reflected", "reflection |sigma_R / sigma_I|", 0.0),
                         ("transmission_error", "|T - 1|", 0.0)],
             "rows": rows}
@@ -117,6 +149,10 @@ def main(argv=None):
                              "control of this coefficient ('elastic': from the elastic "
                              "moduli) in place of the viscous one "
                              "(coupling_hertz_stiffness.csv or coupling_hertz_elastic.csv)")
+    parser.add_argument("--ratios", action="store_true",
+                        help="only issue 4's transmission cases: every L/dx from either "
+                             "side, each coupling (coupling_transmission_ratios_fe.csv, "
+                             "coupling_transmission_ratios_sph.csv)")
     parser.add_argument("--output", default=os.path.join(os.path.dirname(__file__),
                                                          os.pardir, "docs", "report"))
     args = parser.parse_args(argv)
@@ -126,9 +162,13 @@ def main(argv=None):
     numba.set_num_threads(1)  # steady timings on a shared machine
     resolutions = QUICK if args.quick else RESOLUTIONS
     start = time.perf_counter()
-    cases = ([hertz_case(resolutions["hertz"], args.hourglass_stiffness)]
-             if args.hourglass_stiffness else
-             [transmission_case(resolutions["transmission"]), hertz_case(resolutions["hertz"])])
+    if args.ratios:
+        cases = [ratio_case(side) for side in TRANSMISSION_CASES]
+    elif args.hourglass_stiffness:
+        cases = [hertz_case(resolutions["hertz"], args.hourglass_stiffness)]
+    else:
+        cases = [transmission_sweep(resolutions["transmission"]),
+                 hertz_case(resolutions["hertz"])]
     folder = os.path.abspath(args.output)
     os.makedirs(folder, exist_ok=True)
     summary = {"machine": machine(), "share_goal": SHARE_GOAL}
@@ -136,6 +176,12 @@ def main(argv=None):
         summarise_case(case)
         write_csv(case, folder)
         plot_case(case, folder)
+        if not case["converge"]:  # every L/dx: R and T per method
+            summary[case["name"]] = {
+                method: {f"{r['resolution']:g}": [r["reflected"], r["transmitted"]]
+                         for r in case["rows"] if r["method"] == method}
+                for method in TRANSMISSION_METHODS}
+            continue
         summary[case["name"]] = {
             method: {key: row[key] for key in ("resolution", *[m[0] for m in case["metrics"]],
                                                 "wall_time", "coupling_share",

@@ -14,7 +14,8 @@ import dolfinx.mesh
 from dolfinx_sph import Simulation
 from dolfinx_sph.coupling import MatchingDegreeCoupling, PlainHybridCoupling
 from dolfinx_sph.coupling.problems import (block_and_particles, particle_solver,
-                                           solver_particles, transmission)
+                                           solver_particles, transmission,
+                                           transmission_case)
 from dolfinx_sph.coupling.subcells import subcell_table
 from dolfinx_sph.materials import MaterialTable, elastic
 from dolfinx_sph.sph import SPHSolver, box
@@ -247,13 +248,14 @@ def test_fe_only_and_particles_only_scenes_run():
 #: partition check, oversubscribed on 2 cores) only the cheaper ratios run: the
 #: distributed bar is the same code at every ratio, and n = 2 runs them all.
 TWO_RANKS_AT_MOST = pytest.mark.skipif(COMM.size > 2, reason="a 20-90 s bar: n <= 2 only")
+#: Issue 4's L/dx of the transmission tests.
+ISSUE_RATIOS = [pytest.param(0.25, marks=TWO_RANKS_AT_MOST), 0.5, 1.0, 2.0,
+                pytest.param(4.0, marks=TWO_RANKS_AT_MOST),
+                pytest.param(8.0, marks=TWO_RANKS_AT_MOST)]
 
 
-@pytest.mark.parametrize("ratio, width", [
-    pytest.param(0.25, 48, marks=TWO_RANKS_AT_MOST), (0.5, 48), (1.0, 24), (2.0, 24),
-    pytest.param(4.0, 48, marks=TWO_RANKS_AT_MOST),
-    pytest.param(8.0, 48, marks=TWO_RANKS_AT_MOST)])
-def test_transmission_reflects_less_than_two_percent(ratio, width):
+@pytest.mark.parametrize("ratio", ISSUE_RATIOS)
+def test_transmission_reflects_less_than_two_percent(ratio):
     """Pulse from the FE side through an FE|SPH interface in one material (ramps of 16
     spacings of the coarser side, the all-FE reference at the coupled step). Measured
     R = 0.012 / 0.012 / 0.011 / 0.010 / 0.0081 / 0.0058, T = 1.009 / 1.006 / 1.014 / 1.016
@@ -262,19 +264,12 @@ def test_transmission_reflects_less_than_two_percent(ratio, width):
     0.023 at width 24), and the ratios away from 1 a bar 48 spacings wide (at 24: T =
     1.022 / 1.020 at 0.25 / 0.5 and 1.020 / 1.021 at 4 / 8, the narrow particle half's
     free faces over the long path of the long pulses; docs/coupling.md)."""
-    result = transmission(ratio, side="fe", ramp=16.0, width=width)
+    result = transmission_case(ratio, "fe")
     assert result["reflected"] <= 0.02
     assert result["transmitted"] == pytest.approx(1.0, abs=0.02)
 
 
-#: Artificial viscosity (alpha, beta) of the particles for an elastic wave: the shock
-#: defaults (1, 2) take 5.4 % off the plateau of an all-SPH bar between the two probes.
-ELASTIC_WAVE_VISCOSITY = (0.1, 0.2)
-
-
-@pytest.mark.parametrize("ratio", [pytest.param(0.25, marks=TWO_RANKS_AT_MOST), 0.5, 1.0, 2.0,
-                                   pytest.param(4.0, marks=TWO_RANKS_AT_MOST),
-                                   pytest.param(8.0, marks=TWO_RANKS_AT_MOST)])
+@pytest.mark.parametrize("ratio", ISSUE_RATIOS)
 def test_pulse_from_the_sph_side_crosses(ratio):
     """The same bar with the pulse launched by a particle wall at the far end of the SPH
     half (reference: the all-SPH bar at the coupled step), the particles' artificial
@@ -282,8 +277,7 @@ def test_pulse_from_the_sph_side_crosses(ratio):
     0.0178 / 0.0177, T = 0.981 / 0.984 / 0.986 / 0.987 / 0.988 / 0.986 at L/dx = 0.25 /
     0.5 / 1 / 2 / 4 / 8 (with the shock defaults T = 0.956 / 0.971 at 1 / 2: the
     viscosity's own plateau decay before the interface; docs/coupling.md)."""
-    result = transmission(ratio, side="sph", ramp=16.0, width=24,
-                          viscosity=ELASTIC_WAVE_VISCOSITY)
+    result = transmission_case(ratio, "sph")
     assert result["reflected"] <= 0.02
     assert result["transmitted"] == pytest.approx(1.0, abs=0.02)
 

@@ -338,6 +338,29 @@ def transmission(ratio, *, side="fe", **options):
     return result
 
 
+#: Artificial viscosity (alpha, beta) of the particles for an elastic wave: the shock
+#: defaults (1, 2) take 5.4 % off the plateau of an all-SPH bar between the two probes.
+ELASTIC_WAVE_VISCOSITY = (0.1, 0.2)
+#: Issue 4's transmission cases as the tests run them, ramps of 16 spacings of the coarser
+#: side: launch side -> ({L/dx: bar width in spacings}, further options). From the FE side
+#: the ratios away from 1 need a bar 48 spacings wide (at 24 the particle half's free
+#: lateral faces put T about 2 % high); from the SPH side the particles' viscosity is the
+#: elastic wave's.
+TRANSMISSION_CASES = {
+    "fe": ({0.25: 48, 0.5: 48, 1.0: 24, 2.0: 24, 4.0: 48, 8.0: 48}, {}),
+    "sph": ({0.25: 24, 0.5: 24, 1.0: 24, 2.0: 24, 4.0: 24, 8.0: 24},
+            {"viscosity": ELASTIC_WAVE_VISCOSITY}),
+}
+
+
+def transmission_case(ratio, side, **options):
+    """:func:`transmission` of one of :data:`TRANSMISSION_CASES` (``options``: the
+    coupling's, e.g. ``coupling="hybrid"``)."""
+    widths, case_options = TRANSMISSION_CASES[side]
+    return transmission(ratio, side=side, ramp=16.0, width=widths[ratio], **case_options,
+                        **options)
+
+
 #: Hertz impact (verification.md section 2): the worked example's ball, R = 5 mm of elastic
 #: aluminium, on a same-material block, but at 30 m/s instead of 1 m/s. For one material
 #: a / R = sqrt(delta_max / R) grows with the speed alone (delta_max ~ R v^(4/5)): at 1 m/s
