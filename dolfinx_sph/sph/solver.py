@@ -908,6 +908,9 @@ class SPHSolver:
             x_p, xs, vs_old = self._x_old, old.x, old.v
         else:
             x_p, xs, vs_old = ps.x, s.x, s.v
+        # the force pass's sources when paired with it: their gate (positions and surface)
+        # and their frame
+        force_pass_sources = old if xs is not s.x else s
         kept = self._source_pairs
         if (xs is not s.x and kept is not None and kept.sources is old
                 and len(kept.off) == no + 1):
@@ -915,18 +918,15 @@ class SPHSolver:
             # densities)
             _, off, ind, off_t, ind_t, scale = kept
         else:
-            # the gate of the force pass (its positions and surface) when paired with it
-            gate = old if xs is not s.x else s
             off, ind = cross_pairs(x_p[:no], ps.h[:no], xs[:, :dim], s.h)
-            off, ind = self._contact_gate(off, ind, x_p, gate)
+            off, ind = self._contact_gate(off, ind, x_p, force_pass_sources)
             scale = self._source_scale(x_p, off, ind, s, xs[:, :dim])
             off_t = ind_t = None
         self._source_pairs = None
         rows = _paired_rows(s, off)
         # the force pass's frame at its own positions: the old half of the exact pair work
-        with (_framed(s, rows, x_p, ps.v, s.v) as (v, vs),
-              _framed(old if xs is not s.x else s, rows, x_p, self._v_old, vs_old)
-              as (v_old, vs_old)):
+        with _framed(s, rows, x_p, ps.v, s.v) as (v, vs), \
+                _framed(force_pass_sources, rows, x_p, self._v_old, vs_old) as (v_old, vs_old):
             material_pass(self.kernel, dim, no, off, ind,
                           x_p, v, ps.h, v_old, ps.rho, ps.c, self._P, self._R, ps.p,
                           xs, vs, s.m, s.rho, s.h, vs_old, s.c,
