@@ -50,8 +50,12 @@ print(json.dumps(out))
 
 def _run(names, cache_dir):
     """The CHILD's output for ``names`` in a fresh serial process using ``cache_dir``."""
+    import dolfinx_sph
     env = {k: v for k, v in os.environ.items() if not k.startswith(("OMPI_", "PMIX_"))}
     env["NUMBA_CACHE_DIR"] = str(cache_dir)
+    # the package as this process imports it (pytest may have put the checkout on sys.path)
+    package_root = os.path.dirname(os.path.dirname(os.path.abspath(dolfinx_sph.__file__)))
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [package_root, env.get("PYTHONPATH")]))
     done = subprocess.run([sys.executable, "-c", CHILD, *names], env=env, cwd=cache_dir,
                           capture_output=True, text=True, check=False)
     assert done.returncode == 0, done.stderr[-2000:]
