@@ -25,7 +25,8 @@ def specialisation(tag, **options):
     uuid, drawn per process: a closure calling other builds would recompile in every process.
 
     Args:
-        tag: What the closure's constants are, as an identifier ("tetrahedron", "k0_d3").
+        tag: What the closure's constants are, as an identifier ("tetrahedron",
+            "cubic_spline_3d").
         options: Further ``numba.njit`` options (``parallel``, ``fastmath``).
     """
     def build(fn):
