@@ -354,11 +354,11 @@ TRANSMISSION_CASES = {
 
 
 def transmission_case(ratio, side, **options):
-    """:func:`transmission` of one of :data:`TRANSMISSION_CASES` (``options``: the
-    coupling's, e.g. ``coupling="hybrid"``)."""
+    """:func:`transmission` of one of :data:`TRANSMISSION_CASES`; ``options`` add to the
+    case's or replace them (e.g. ``coupling="hybrid"``, ``viscosity=(0.2, 0.4)``)."""
     widths, case_options = TRANSMISSION_CASES[side]
-    return transmission(ratio, side=side, ramp=16.0, width=widths[ratio], **case_options,
-                        **options)
+    return transmission(ratio, side=side, **{"ramp": 16.0, "width": widths[ratio],
+                                             **case_options, **options})
 
 
 #: Hertz impact (verification.md section 2): the worked example's ball, R = 5 mm of elastic
