@@ -41,11 +41,11 @@ def specialisation(tag, **options):
 def parallel_and_serial(func):
     """Two cached numba builds of ``func``: (parallel=True, one thread).
 
-    The serial build is made from a copy of ``func`` named ``<name>_serial`` (see the
-    module's docstring).
+    The serial build is a copy of ``func``, built by :func:`specialisation` as
+    ``<qualname>_serial`` (see the module's docstring).
     """
     serial = types.FunctionType(func.__code__, func.__globals__, func.__name__ + "_serial",
                                 func.__defaults__, func.__closure__)
-    serial.__qualname__ = func.__qualname__ + "_serial"
+    serial.__qualname__ = func.__qualname__
     serial.__doc__ = func.__doc__
-    return njit(parallel=True, cache=True)(func), njit(cache=True)(serial)
+    return njit(parallel=True, cache=True)(func), specialisation("serial")(serial)
