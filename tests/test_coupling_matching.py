@@ -254,6 +254,13 @@ ISSUE_RATIOS = [pytest.param(0.25, marks=TWO_RANKS_AT_MOST), 0.5, 1.0, 2.0,
                 pytest.param(8.0, marks=TWO_RANKS_AT_MOST)]
 
 
+def test_transmission_case_outside_the_table_names_the_cases():
+    """A ratio or side the table does not hold is refused before any run, naming both."""
+    for ratio, side in [(3.0, "fe"), (1.0, "left")]:
+        with pytest.raises(ValueError, match=r"side 'fe' or 'sph' and L/dx in \[0.25"):
+            transmission_case(ratio, side)
+
+
 @pytest.mark.parametrize("ratio", ISSUE_RATIOS)
 def test_transmission_reflects_less_than_two_percent(ratio):
     """Pulse from the FE side through an FE|SPH interface in one material (ramps of 16

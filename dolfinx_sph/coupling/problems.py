@@ -356,6 +356,10 @@ TRANSMISSION_CASES = {
 def transmission_case(ratio, side, **options):
     """:func:`transmission` of one of :data:`TRANSMISSION_CASES`; ``options`` add to the
     case's or replace them (e.g. ``coupling="hybrid"``, ``viscosity=(0.2, 0.4)``)."""
+    if side not in TRANSMISSION_CASES or ratio not in TRANSMISSION_CASES[side][0]:
+        raise ValueError(f"no transmission case from side {side!r} at L/dx = {ratio!r}: use "
+                         f"side 'fe' or 'sph' and L/dx in {sorted(TRANSMISSION_CASES['fe'][0])},"
+                         " or call transmission() with its width")
     widths, case_options = TRANSMISSION_CASES[side]
     return transmission(ratio, side=side, **{"ramp": 16.0, "width": widths[ratio],
                                              **case_options, **options})
