@@ -9,11 +9,34 @@ issue 10486): the tetrahedron's internal force ran the triangle's code, after a 
 had cached them in separate processes, and divided by zero. Each build is therefore named
 after its constants, and so is each of the two builds of a function with and without
 threads, whose cache files would otherwise be one (numba issue 6845).
+
+It also holds the pieces that let LLVM vectorise a pair loop (:func:`stack_rows`).
 """
 
 import types
 
-from numba import njit
+from numba import carray, njit
+from numba import types as nbtypes
+from numba.core import cgutils
+from numba.extending import intrinsic
+
+#: numba options of a pair loop that LLVM may vectorise: sums reassociated (its
+#: reductions), products fused, and divisions that do not test for zero (a test is a
+#: branch to an exception, which stops the vectoriser).
+VECTOR_LOOP = dict(fastmath={"reassoc", "contract", "nsz"}, error_model="numpy")
+
+
+@intrinsic
+def _stack_doubles(typingctx, size):
+    """A pointer to ``size`` (a literal) float64 on the stack of the calling function."""
+    if not isinstance(size, nbtypes.IntegerLiteral):
+        return None
+    count = size.literal_value
+
+    def codegen(context, builder, signature, args):
+        return cgutils.alloca_once(builder, context.get_value_type(nbtypes.float64),
+                                   size=count)
+    return nbtypes.CPointer(nbtypes.float64)(size), codegen
 
 
 def specialisation(tag, **options):
@@ -49,3 +72,24 @@ def parallel_and_serial(func):
     serial.__qualname__ = func.__qualname__
     serial.__doc__ = func.__doc__
     return njit(parallel=True, cache=True)(func), specialisation("serial")(serial)
+
+
+def stack_rows(rows, columns):
+    """An njit function returning a (rows, columns) float64 array on its caller's stack.
+
+    A pair loop that stores its per-pair results into such an array can be vectorised:
+    LLVM cannot tell two argument arrays apart (numba marks none ``noalias``), so a store
+    into one beside loads from another indexed by the neighbour list keeps the loop
+    scalar, while a stack array is known to be apart from every argument. The array lives
+    as long as the calling function's frame (one per thread of a parallel loop); its
+    entries start undefined.
+
+    Args:
+        rows, columns: the array's shape (compile-time constants of the caller).
+    """
+    size = rows * columns
+
+    @njit(inline="always")
+    def scratch():
+        return carray(_stack_doubles(size), (rows, columns))
+    return scratch

@@ -7,6 +7,7 @@ zero, after the triangle's, in a test run). Here each build is compiled in a fre
 of its own, into an empty cache, then both are loaded in one process and checked.
 """
 
+import itertools
 import json
 import os
 import subprocess
@@ -106,6 +107,15 @@ def test_every_specialised_build_has_a_name_of_its_own():
         names += [_symbol_name(k) for k in vars(cell_kernels(cell)).values()]
     for kind in KERNEL_NAMES.values():
         for dim in (1, 2, 3):
-            for module in (equations, half_pairs):
-                names += [_symbol_name(k) for k in module.specialised(kind, dim)]
+            names += [_symbol_name(k) for k in equations.specialised(kind, dim)]
+            # every set of terms of the half passes
+            # every set of terms of the half passes (the artificial stress: off, n = 2, 4)
+            for v, n, c, x in itertools.product((False, True), (0, 2, 4), (False, True),
+                                                (False, True)):
+                names.append(_symbol_name(half_pairs.force_kernel(kind, dim, v, n, c, x)))
+            for w, L, v, n, vr, r in itertools.product((False, True), (False, True),
+                                                       (False, True), (0, 2, 4),
+                                                       (False, True), (False, True)):
+                names.append(_symbol_name(half_pairs.material_kernel(kind, dim, w, L, v, n,
+                                                                     vr, r)))
     assert len(set(names)) == len(names)

@@ -45,6 +45,12 @@ def _relative(a, b):
     return float(np.abs(a - b).max() / np.abs(a).max())
 
 
+def _agree(a, b):
+    """b equals a to round-off of a's largest entry (exactly where a is all zero: a term
+    that is off)."""
+    return np.abs(a - b).max() <= ROUND_OFF * np.abs(a).max()
+
+
 def test_upper_pairs_hold_each_pair_once_and_keep_ghosts():
     s = _cloud(2)
     nq = s["x"].shape[0] - GHOSTS
@@ -61,44 +67,62 @@ def test_upper_pairs_hold_each_pair_once_and_keep_ghosts():
     assert bounds[0] == 0 and bounds[-1] == nq and np.all(np.diff(bounds) >= 0)
 
 
-@pytest.mark.parametrize("dim", [1, 2, 3])
-@pytest.mark.parametrize("threads", [1, 2])
-def test_half_passes_equal_the_gather_passes(dim, threads):
+#: Sets of terms (each compiles its own passes): (alpha, beta, artificial stress, its
+#: exponent, 1/w(dp), XSPH eps, conductivity alpha_u) and whether L is summed (strength).
+TERMS = {
+    "every term": ((1.0, 2.0, True, 4, 1.3, 0.3, 0.5), True),
+    "solid": ((1.0, 2.0, False, 4, 1.3, 0.0, 0.0), True),  # the 3-D block's benchmark
+    "gas": ((1.0, 2.0, False, 4, 1.3, 0.0, 1.0), False),  # Sod and Noh
+    "inviscid": ((0.0, 0.0, False, 4, 1.3, 0.0, 0.0), True),
+}
+
+
+@pytest.mark.parametrize("dim, terms, threads", [
+    (1, "every term", 1), (2, "every term", 1), (3, "every term", 1),
+    (1, "every term", 2), (2, "every term", 2), (3, "every term", 2),
+    (3, "solid", 1), (3, "solid", 2), (2, "gas", 1), (3, "inviscid", 1)])
+def test_half_passes_equal_the_gather_passes(dim, terms, threads):
     before = numba.get_num_threads()
     numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
     try:
-        _compare(dim)
+        _compare(dim, *TERMS[terms])
     finally:
         numba.set_num_threads(before)
 
 
-def _compare(dim):
+def _compare(dim, options, full_L):
     (x, v, vo, m, rho, h, c, e, p, P, R), nq, off, ind = _listed_cloud(dim)
     n = x.shape[0]
     hoff, hind = half_pairs.upper_pairs(off, ind, nq)
-    options = (1.0, 2.0, True, 4, 1.3, 0.3, 0.5)  # alpha, beta, R, n, 1/w(dp), xsph, alpha_u
+    alpha, beta, use_R, n_exp, inv_wdp = options[:5]
     gather = [np.zeros((nq, dim)), np.zeros(nq), np.zeros((nq, dim))]
     equations.force_pass(0, dim, nq, off, ind, x, vo, m, rho, h, c, P, R, e, p,
                          x, vo, m, rho, h, c, P, R, e, p, *options, *gather, False, False)
     buffers = half_pairs.ScatterBuffers.for_pass(None, n, dim, True, True, True)
-    record = half_pairs.PairRecord(hind.shape[0], nq, True)
+    record = half_pairs.PairRecord(hind.shape[0], nq, alpha > 0.0 or beta > 0.0)
     scatter = [np.zeros((nq, dim)), np.zeros(nq), np.zeros((nq, dim))]
     half_pairs.force_pass(0, dim, nq, hoff, hind, x, vo, m, rho, h, c, P, R, e, p, *options,
                           *scatter, buffers=buffers, record=record)
+    assert np.abs(gather[0]).max() > 0.0
     for a, b in zip(gather, scatter):  # acceleration, conduction, XSPH
-        assert _relative(a, b) < ROUND_OFF
+        assert _agree(a, b)
+    # the record holds the pairs inside the support, and only those
+    rows = np.repeat(np.arange(nq), np.diff(hoff))
+    d = x[rows] - x[hind]
+    inside = np.sum(d * d, axis=1) < (h[rows] + h[hind]) ** 2
+    assert np.array_equal(record.count, np.bincount(rows[inside], minlength=nq))
     for volume_rate in (False, True):
         ref = [np.zeros(nq), np.zeros(nq), np.zeros((nq, 3, 3)), np.zeros(nq)]
         equations.material_pass(0, dim, nq, off, ind, x, v, h, vo, rho, c, P, R, p,
-                                x, v, m, rho, h, vo, c, True, True, 1.0, 2.0, True, 4, 1.3,
-                                *ref, False, volume_rate)
+                                x, v, m, rho, h, vo, c, True, full_L, alpha, beta, use_R,
+                                n_exp, inv_wdp, *ref, False, volume_rate)
         for rec in (record, None):  # the force pass's pairs, or the list evaluated
             out = [np.zeros(nq), np.zeros(nq), np.zeros((nq, 3, 3)), np.zeros(nq)]
             half_pairs.material_pass(0, dim, nq, hoff, hind, x, v, vo, m, rho, h, c, P, R,
-                                     p, True, True, 1.0, 2.0, True, 4, 1.3, *out,
-                                     volume_rate, buffers=buffers, record=rec)
+                                     p, True, full_L, alpha, beta, use_R, n_exp, inv_wdp,
+                                     *out, volume_rate, buffers=buffers, record=rec)
             for a, b in zip(ref, out):  # work, deviatoric work, L, drho
-                assert _relative(a, b) < ROUND_OFF
+                assert _agree(a, b)
 
 
 @pytest.mark.parametrize("dim", [2, 3])

@@ -26,7 +26,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from .._jit import specialisation
+from .._jit import VECTOR_LOOP, specialisation, stack_rows
 from .equations import _SUPPORT2, _matvec, _pair_terms, _stress_factor, _sym_matvec, _upper
 from .kernels import build_tag, kernel_norm, shape
 
@@ -150,41 +150,62 @@ class ScatterBuffers:
         return ScatterBuffers(*key)
 
 
+#: Pairs per block of the pair loops: a block's per-pair results wait in a stack array
+#: of this many columns (:func:`dolfinx_sph._jit.stack_rows`) for the neighbours' rows.
+BLOCK = 64
+
+
+def _flag_tag(kind, dim, stress_exponent, **flags):
+    """The build tag of a pass for one kernel, dimension and set of switched-on terms
+    ("cubic_spline_3d_viscous_R4": R4, the artificial stress with exponent 4)."""
+    names = [name for name, on in flags.items() if on]
+    if stress_exponent > 0:
+        names.append(f"R{stress_exponent}")
+    return "_".join([build_tag(kind, dim)] + names)
+
+
 @functools.lru_cache(maxsize=None)
-def specialised(kind, dim):
-    """The half passes compiled for one kernel and dimension (compile-time constants).
+def force_kernel(kind, dim, viscous, stress_exponent, conduction, xsph):
+    """The force pass compiled for one kernel, dimension and set of terms (constants).
+
+    Each block of a particle's pairs is two loops. The first evaluates the pairs (the
+    kernel, the viscosity, the stress product) and sums the particle's own terms; it has
+    no store outside a stack array, which LLVM vectorises (four pairs per instruction
+    with AVX2). The second adds each pair's opposite term to its neighbour's row and
+    records the pairs inside the support; its stores are scattered, so it stays scalar.
+    A pair of the skin has F = 0 and adds zeros. On the 3-D block of benchmarks/sph_step.py
+    this took 510-516 against 681-690 ns per particle-step for the one loop that did
+    both (docs/sph.md, "Performance", 2026-12-24).
 
     Returns:
-        (force_pass, material_pass) njit functions.
+        The njit pass; its arguments are those of :func:`force_pass` from ``nq``, with
+        bounds, the buffers' rows and the record's arrays (see the wrapper).
     """
-    work_at, grad_at = rate_columns(dim)
-    tag = build_tag(kind, dim)
+    # the artificial stress is on with a (constant: the factor's power unrolled) exponent
+    use_R = stress_exponent > 0
+    # rows of the per-pair results: the force, F, Pi, the heat flux, the XSPH term
+    at_F = dim
+    at_heat = dim + 2
+    at_xsph = dim + 3
+    pair_rows = stack_rows(at_xsph + dim, BLOCK)
 
-    @specialisation(tag, parallel=True)
+    @specialisation(_flag_tag(kind, dim, stress_exponent, viscous=viscous,
+                              conduction=conduction, xsph=xsph), parallel=True, **VECTOR_LOOP)
     def force_pass(nq, offsets, indices, bounds, x, v, m, rho, h, c, P, R, e, p,
-                   alpha, beta, use_R, n_exp, inv_wdp, xsph_eps, alpha_u,
-                   acc, de, xsph, f_buf, de_buf, xs_buf,
+                   alpha, beta, inv_wdp, xsph_eps, alpha_u,
+                   acc, de, xsph_out, f_buf, de_buf, xs_buf,
                    pair_j, pair_F, pair_Pi, pair_count):
-        """Momentum, conductivity and XSPH of the owned particles over a half list.
-
-        As :func:`.equations.force_pass` over a particle set and itself, overwriting
-        acc, de (if alpha_u > 0) and xsph (if xsph_eps > 0); the pair record is filled
-        over the half list. ``bounds``: :func:`chunk_bounds` of the list; f_buf, de_buf,
-        xs_buf: a :class:`ScatterBuffers`' force, heat and xsph rows.
-        """
         norm = kernel_norm(kind, dim)
-        use_av = alpha > 0.0 or beta > 0.0
-        use_xsph = xsph_eps > 0.0
-        use_cond = alpha_u > 0.0
         n_chunks = bounds.shape[0] - 1
         n_total = x.shape[0]
         for t in prange(n_chunks):
+            rows = pair_rows()
             for i in range(n_total):
                 for a in range(dim):
                     f_buf[t, i, a] = 0.0
-                if use_cond:
+                if conduction:
                     de_buf[t, i] = 0.0
-                if use_xsph:
+                if xsph:
                     for a in range(dim):
                         xs_buf[t, i, a] = 0.0
             for i in range(bounds[t], bounds[t + 1]):
@@ -199,90 +220,104 @@ def specialised(kind, dim):
                 ci = c[i]
                 rhoi = rho[i]
                 pi00, pi11, pi22, pi01, pi02, pi12 = _upper(dim, P, i)
-                f0 = 0.0
-                f1 = 0.0
-                f2 = 0.0
+                f0 = f1 = f2 = 0.0
                 heat = 0.0
-                s0 = 0.0
-                s1 = 0.0
-                s2 = 0.0
+                s0 = s1 = s2 = 0.0
                 found = offsets[i]
-                for k in range(offsets[i], offsets[i + 1]):
-                    # unsigned: numba then drops the negative-index wrap-around test of
-                    # every access (the force pass of a 1e5-particle block took about 6 % less)
-                    j = np.uint64(indices[np.uint64(k)])
-                    d0 = xi0 - x[j, 0]
-                    d1 = xi1 - x[j, 1] if dim >= 2 else 0.0
-                    d2 = xi2 - x[j, 2] if dim == 3 else 0.0
-                    r2 = d0 * d0 + d1 * d1 + d2 * d2
-                    hij = 0.5 * (hi + h[j])
-                    if r2 >= _SUPPORT2 * hij * hij:  # the skin's pairs
-                        continue
-                    vd0 = vi0 - v[j, 0]
-                    vd1 = vi1 - v[j, 1] if dim >= 2 else 0.0
-                    vd2 = vi2 - v[j, 2] if dim == 3 else 0.0
-                    q, F, visc = _pair_terms(kind, dim, norm, r2, hij, use_av, alpha, beta,
-                                             vd0 * d0 + vd1 * d1 + vd2 * d2,
-                                             0.5 * (ci + c[j]), 0.5 * (rhoi + rho[j]))
-                    slot = found
-                    pair_j[slot] = j
-                    pair_F[slot] = F
-                    found += 1
-                    # (P_i + P_j) . x_ij: the sum over the upper triangles (P symmetric)
-                    q00, q11, q22, q01, q02, q12 = _upper(dim, P, j)
-                    t0, t1, t2 = _sym_matvec(pi00 + q00, pi11 + q11, pi22 + q22, pi01 + q01,
-                                             pi02 + q02, pi12 + q12, d0, d1, d2)
-                    if use_R:
-                        fn = _stress_factor(kind, dim, q, inv_wdp, n_exp)
-                        u0, u1, u2 = _matvec(dim, R, i, d0, d1, d2)
-                        w0, w1, w2 = _matvec(dim, R, j, d0, d1, d2)
-                        t0 += fn * (u0 + w0)
-                        t1 += fn * (u1 + w1)
-                        t2 += fn * (u2 + w2)
-                    if use_av:
-                        pair_Pi[slot] = visc
-                        t0 -= visc * d0
-                        t1 -= visc * d1
-                        t2 -= visc * d2
-                    mj = m[j]
-                    pair = mi * mj * F  # the force on i is pair * t, on j its negative
-                    g0 = pair * t0
-                    f0 += g0
-                    f_buf[t, j, 0] -= g0
-                    if dim >= 2:
-                        g1 = pair * t1
-                        f1 += g1
-                        f_buf[t, j, 1] -= g1
-                    if dim == 3:
-                        g2 = pair * t2
-                        f2 += g2
-                        f_buf[t, j, 2] -= g2
-                    if use_cond:
+                for start in range(offsets[i], offsets[i + 1], BLOCK):
+                    n = min(BLOCK, offsets[i + 1] - start)
+                    # (a loop over range(n) with unsigned indices: over range(start, stop)
+                    # the vectoriser gives up on the loop variable)
+                    for kq in range(n):
+                        col = np.uint64(kq)
+                        j = np.uint64(indices[np.uint64(start + kq)])
+                        d0 = xi0 - x[j, 0]
+                        d1 = xi1 - x[j, 1] if dim >= 2 else 0.0
+                        d2 = xi2 - x[j, 2] if dim == 3 else 0.0
+                        r2 = d0 * d0 + d1 * d1 + d2 * d2
+                        hij = 0.5 * (hi + h[j])
+                        vd0 = vi0 - v[j, 0]
+                        vd1 = vi1 - v[j, 1] if dim >= 2 else 0.0
+                        vd2 = vi2 - v[j, 2] if dim == 3 else 0.0
                         rhom = 0.5 * (rhoi + rho[j])
-                        vsig = math.sqrt(abs(p[i] - p[j]) / rhom)
-                        flux = alpha_u * vsig * (e[i] - e[j]) / rhom * F * math.sqrt(r2)
-                        heat += mj * flux
-                        de_buf[t, j] -= mi * flux
-                    if use_xsph:
-                        w = norm / (hij ** dim) * shape(kind, dim, q) / (
-                            0.5 * (rhoi + rho[j]))
-                        s0 -= mj * w * vd0
-                        xs_buf[t, j, 0] += mi * w * vd0
+                        q, F, visc = _pair_terms(kind, dim, norm, r2, hij, viscous, alpha,
+                                                 beta, vd0 * d0 + vd1 * d1 + vd2 * d2,
+                                                 0.5 * (ci + c[j]) if viscous else 0.0,
+                                                 rhom)
+                        F = F if r2 < _SUPPORT2 * hij * hij else 0.0  # the skin's pairs
+                        # (P_i + P_j) . x_ij: the sum over the upper triangles (P symmetric)
+                        q00, q11, q22, q01, q02, q12 = _upper(dim, P, j)
+                        t0, t1, t2 = _sym_matvec(pi00 + q00, pi11 + q11, pi22 + q22,
+                                                 pi01 + q01, pi02 + q02, pi12 + q12,
+                                                 d0, d1, d2)
+                        if use_R:
+                            fn = _stress_factor(kind, dim, q, inv_wdp, stress_exponent)
+                            u0, u1, u2 = _matvec(dim, R, i, d0, d1, d2)
+                            w0, w1, w2 = _matvec(dim, R, j, d0, d1, d2)
+                            t0 += fn * (u0 + w0)
+                            t1 += fn * (u1 + w1)
+                            t2 += fn * (u2 + w2)
+                        if viscous:
+                            t0 -= visc * d0
+                            t1 -= visc * d1
+                            t2 -= visc * d2
+                            rows[at_F + 1, col] = visc
+                        mj = m[j]
+                        pair = mi * mj * F  # the force on i is pair * t, on j its negative
+                        g0 = pair * t0
+                        f0 += g0
+                        rows[0, col] = g0
                         if dim >= 2:
-                            s1 -= mj * w * vd1
-                            xs_buf[t, j, 1] += mi * w * vd1
+                            g1 = pair * t1
+                            f1 += g1
+                            rows[1, col] = g1
                         if dim == 3:
-                            s2 -= mj * w * vd2
-                            xs_buf[t, j, 2] += mi * w * vd2
+                            g2 = pair * t2
+                            f2 += g2
+                            rows[2, col] = g2
+                        rows[at_F, col] = F
+                        if conduction:
+                            vsig = math.sqrt(abs(p[i] - p[j]) / rhom)
+                            flux = alpha_u * vsig * (e[i] - e[j]) / rhom * F * math.sqrt(r2)
+                            heat += mj * flux
+                            rows[at_heat, col] = mi * flux
+                        if xsph:
+                            w = norm / (hij ** dim) * shape(kind, dim, q) / rhom
+                            w = w if r2 < _SUPPORT2 * hij * hij else 0.0
+                            s0 -= mj * w * vd0
+                            rows[at_xsph, col] = mi * w * vd0
+                            if dim >= 2:
+                                s1 -= mj * w * vd1
+                                rows[at_xsph + 1, col] = mi * w * vd1
+                            if dim == 3:
+                                s2 -= mj * w * vd2
+                                rows[at_xsph + 2, col] = mi * w * vd2
+                    for kq in range(n):
+                        col = np.uint64(kq)
+                        j = np.uint64(indices[np.uint64(start + kq)])
+                        for a in range(dim):
+                            f_buf[t, j, a] -= rows[a, col]
+                        if conduction:
+                            de_buf[t, j] -= rows[at_heat, col]
+                        if xsph:
+                            for a in range(dim):
+                                xs_buf[t, j, a] += rows[at_xsph + a, col]
+                        # written at every pair, kept (found moves on) inside the support
+                        F = rows[at_F, col]
+                        pair_j[found] = j
+                        pair_F[found] = F
+                        if viscous:
+                            pair_Pi[found] = rows[at_F + 1, col]
+                        found += 1 if F != 0.0 else 0
                 pair_count[i] = found - offsets[i]
                 f_buf[t, i, 0] += f0
                 if dim >= 2:
                     f_buf[t, i, 1] += f1
                 if dim == 3:
                     f_buf[t, i, 2] += f2
-                if use_cond:
+                if conduction:
                     de_buf[t, i] += heat
-                if use_xsph:
+                if xsph:
                     xs_buf[t, i, 0] += s0
                     if dim >= 2:
                         xs_buf[t, i, 1] += s1
@@ -295,48 +330,60 @@ def specialised(kind, dim):
                 for t in range(n_chunks):
                     s += f_buf[t, i, a]
                 acc[i, a] = s * inv_m
-            if use_cond:
+            if conduction:
                 s = 0.0
                 for t in range(n_chunks):
                     s += de_buf[t, i]
                 de[i] = s
-            if use_xsph:
+            if xsph:
                 for a in range(dim):
                     s = 0.0
                     for t in range(n_chunks):
                         s += xs_buf[t, i, a]
-                    xsph[i, a] = xsph_eps * s
+                    xsph_out[i, a] = xsph_eps * s
 
-    # contract: the products and sums fuse into FMAs (no reassociation); this pass only
-    # feeds rates and the pair work, not the momentum of the force pass
-    @specialisation(tag, parallel=True, fastmath={"contract"})
+    return force_pass
+
+
+@functools.lru_cache(maxsize=None)
+def material_kernel(kind, dim, do_work, full_L, viscous_work, stress_exponent, volume_rate,
+                    recorded):
+    """The material pass compiled for one kernel, dimension and set of terms (constants).
+
+    Two loops per block of a particle's pairs, as in :func:`force_kernel`: the first
+    (vectorised) evaluates the pairs and sums the particle's own rates, the second adds
+    each pair's term to the neighbour's row of the rates (all its columns,
+    :func:`rate_columns`). ``recorded``: the pairs and their F, Pi come from the force
+    pass's record; else the list is evaluated (the skin's pairs have F = 0).
+
+    The stress work of particle i, sum_j m_j F_ij (vbar_j - vbar_i) . P_i x_ij, is
+    P_i : M_i with M_i = sum_j m_j F_ij (vbar_j - vbar_i) (x) x_ij, summed per pair over
+    its symmetric part (P is symmetric): j's term is the same product, so a pair adds it
+    to both rows and neither P_j nor p_j is read per pair.
+
+    Returns:
+        The njit pass; its arguments are those of :func:`material_pass` from ``nq``, with
+        bounds, the volumes m / rho, the rate rows and the record's arrays.
+    """
+    use_R = stress_exponent > 0  # the artificial stress's work, as in force_kernel
+    work_at, grad_at = rate_columns(dim)
+    n_sym = dim * (dim + 1) // 2
+    width = grad_at + (dim * dim if full_L else 0)
+    pair_rows = stack_rows(width, BLOCK)
+
+    @specialisation(_flag_tag(kind, dim, stress_exponent, work=do_work, L=full_L,
+                              viscous=viscous_work, volume=volume_rate, recorded=recorded),
+                    parallel=True, **VECTOR_LOOP)
     def material_pass(nq, offsets, indices, bounds, x, v, vo, m, rho, vol, h, c, P, R, p,
-                      do_work, full_L, alpha, beta, use_R, n_exp, inv_wdp,
-                      work, work_dev, L, drho, volume_rate, rates,
+                      alpha, beta, inv_wdp, work, work_dev, L, drho, rates,
                       pair_j, pair_F, pair_Pi, pair_count):
-        """Pair work and kinematic rates of the owned particles over a half list.
-
-        As :func:`.equations.material_pass` over a particle set and itself (x, vo: the
-        force pass's positions and velocities, v: after the kick; vol = m / rho),
-        overwriting work, work_dev, L (the dim x dim block, if full_L) and drho. rates: a
-        :class:`ScatterBuffers`' rate rows.
-
-        The stress work of particle i, sum_j m_j F_ij (vbar_j - vbar_i) . P_i x_ij, is
-        P_i : M_i with M_i = sum_j m_j F_ij (vbar_j - vbar_i) (x) x_ij, summed per pair
-        over its symmetric part (P is symmetric): j's term is the same product, so a pair
-        adds it to both rows and neither P_j nor p_j is read per pair (with the FMA
-        contraction the pass took 18 % less on a 1e5-particle block than with the two
-        matrix-vector products per pair; benchmarks/sph_step.py).
-        """
         norm = kernel_norm(kind, dim)
-        use_av = alpha > 0.0 or beta > 0.0
-        viscous_work = use_av and do_work
-        recorded = pair_count.shape[0] > 0
         n_chunks = bounds.shape[0] - 1
         n_total = x.shape[0]
         for t in prange(n_chunks):
+            rows = pair_rows()
             for i in range(n_total):
-                for a in range(rates.shape[2]):
+                for a in range(width):
                     rates[t, i, a] = 0.0
             for i in range(bounds[t], bounds[t + 1]):
                 mi = m[i]
@@ -360,117 +407,155 @@ def specialised(kind, dim):
                 # the symmetric M_i: 00, 11, 22, then 01, 02, 12 (2-D: 00, 11, 01)
                 m00 = m11 = m22 = m01 = m02 = m12 = 0.0
                 stop = offsets[i] + pair_count[i] if recorded else offsets[i + 1]
-                for k in range(offsets[i], stop):
-                    ku = np.uint64(k)  # unsigned indices: as in force_pass
-                    j = np.uint64(pair_j[ku] if recorded else indices[ku])
-                    d0 = xi0 - x[j, 0]
-                    d1 = xi1 - x[j, 1] if dim >= 2 else 0.0
-                    d2 = xi2 - x[j, 2] if dim == 3 else 0.0
-                    r2 = d0 * d0 + d1 * d1 + d2 * d2
-                    hij = 0.5 * (hi + h[j])
-                    # the force pass's relative velocity (the pair work's other half)
-                    o0 = voi0 - vo[j, 0] if do_work else 0.0
-                    o1 = voi1 - vo[j, 1] if do_work and dim >= 2 else 0.0
-                    o2 = voi2 - vo[j, 2] if do_work and dim == 3 else 0.0
-                    if recorded:
-                        F = pair_F[ku]
-                        q = math.sqrt(r2) / hij if use_R else 0.0
-                        visc = pair_Pi[ku] if viscous_work else 0.0
-                    else:
-                        if r2 >= _SUPPORT2 * hij * hij:
-                            continue
-                        # the viscosity of the force pass's velocities (for its work)
-                        q, F, visc = _pair_terms(kind, dim, norm, r2, hij, viscous_work,
-                                                 alpha, beta, o0 * d0 + o1 * d1 + o2 * d2,
-                                                 0.5 * (ci + c[j]), 0.5 * (rhoi + rho[j]))
-                    mj = m[j]
-                    vol_j = vol[j]
-                    u0 = v[j, 0] - vi0
-                    u1 = v[j, 1] - vi1 if dim >= 2 else 0.0
-                    u2 = v[j, 2] - vi2 if dim == 3 else 0.0
-                    # the pair's divergence term, the same for both particles
-                    div = F * (u0 * d0 + u1 * d1 + u2 * d2)
-                    if volume_rate:
-                        dr -= vol_j * div
-                        rates[t, j, 0] -= vol_i * div
-                    else:
-                        dr -= mj * div
-                        rates[t, j, 0] -= mi * div
-                    if full_L:
-                        # (v_j - v_i) (x) x_ij F is also j's term: both factors change sign
-                        e00 = F * u0 * d0
-                        g00 += vol_j * e00
-                        rates[t, j, grad_at] += vol_i * e00
+                for start in range(offsets[i], stop, BLOCK):
+                    n = min(BLOCK, stop - start)
+                    for kq in range(n):
+                        col = np.uint64(kq)
+                        ku = np.uint64(start + kq)
+                        j = np.uint64(pair_j[ku] if recorded else indices[ku])
+                        d0 = xi0 - x[j, 0]
+                        d1 = xi1 - x[j, 1] if dim >= 2 else 0.0
+                        d2 = xi2 - x[j, 2] if dim == 3 else 0.0
+                        r2 = d0 * d0 + d1 * d1 + d2 * d2
+                        # the force pass's relative velocity (the pair work's other half)
+                        o0 = voi0 - vo[j, 0] if do_work else 0.0
+                        o1 = voi1 - vo[j, 1] if do_work and dim >= 2 else 0.0
+                        o2 = voi2 - vo[j, 2] if do_work and dim == 3 else 0.0
+                        if recorded:
+                            F = pair_F[ku]
+                            q = math.sqrt(r2) / (0.5 * (hi + h[j])) if use_R else 0.0
+                            visc = pair_Pi[ku] if viscous_work else 0.0
+                        else:
+                            hij = 0.5 * (hi + h[j])
+                            # the viscosity of the force pass's velocities (for its work)
+                            q, F, visc = _pair_terms(
+                                kind, dim, norm, r2, hij, viscous_work, alpha, beta,
+                                o0 * d0 + o1 * d1 + o2 * d2,
+                                0.5 * (ci + c[j]) if viscous_work else 0.0,
+                                0.5 * (rhoi + rho[j]))
+                            F = F if r2 < _SUPPORT2 * hij * hij else 0.0
+                        mj = m[j]
+                        vol_j = vol[j]
+                        u0 = v[j, 0] - vi0
+                        u1 = v[j, 1] - vi1 if dim >= 2 else 0.0
+                        u2 = v[j, 2] - vi2 if dim == 3 else 0.0
+                        # the pair's divergence term, the same for both particles
+                        div = F * (u0 * d0 + u1 * d1 + u2 * d2)
+                        if volume_rate:
+                            dr -= vol_j * div
+                            rows[0, col] = -vol_i * div
+                        else:
+                            dr -= mj * div
+                            rows[0, col] = -mi * div
+                        if full_L:
+                            # (v_j - v_i) (x) x_ij F is also j's term: both factors change
+                            # sign
+                            e00 = F * u0 * d0
+                            g00 += vol_j * e00
+                            rows[grad_at, col] = vol_i * e00
+                            if dim >= 2:
+                                e01 = F * u0 * d1
+                                e10 = F * u1 * d0
+                                e11 = F * u1 * d1
+                                g01 += vol_j * e01
+                                g10 += vol_j * e10
+                                g11 += vol_j * e11
+                                rows[grad_at + 1, col] = vol_i * e01
+                                rows[grad_at + dim, col] = vol_i * e10
+                                rows[grad_at + dim + 1, col] = vol_i * e11
+                            if dim == 3:
+                                e02 = F * u0 * d2
+                                e12 = F * u1 * d2
+                                e20 = F * u2 * d0
+                                e21 = F * u2 * d1
+                                e22 = F * u2 * d2
+                                g02 += vol_j * e02
+                                g12 += vol_j * e12
+                                g20 += vol_j * e20
+                                g21 += vol_j * e21
+                                g22 += vol_j * e22
+                                rows[grad_at + 2, col] = vol_i * e02
+                                rows[grad_at + dim + 2, col] = vol_i * e12
+                                rows[grad_at + 2 * dim, col] = vol_i * e20
+                                rows[grad_at + 2 * dim + 1, col] = vol_i * e21
+                                rows[grad_at + 2 * dim + 2, col] = vol_i * e22
+                        wpj = 0.0
+                        if do_work:
+                            # vbar_j - vbar_i: with x_ij, j's term too
+                            w0 = 0.5 * (u0 - o0)
+                            w1 = 0.5 * (u1 - o1)
+                            w2 = 0.5 * (u2 - o2)
+                            mFj = mj * F
+                            mFi = mi * F
+                            c00 = w0 * d0
+                            wx = c00
+                            m00 += mFj * c00
+                            rows[work_at, col] = mFi * c00
+                            if dim >= 2:
+                                c11 = w1 * d1
+                                c01 = w0 * d1 + w1 * d0
+                                wx += c11
+                                m11 += mFj * c11
+                                m01 += mFj * c01
+                                rows[work_at + 1, col] = mFi * c11
+                                rows[work_at + (2 if dim == 2 else 3), col] = mFi * c01
+                            if dim == 3:
+                                c22 = w2 * d2
+                                c02 = w0 * d2 + w2 * d0
+                                c12 = w1 * d2 + w2 * d1
+                                wx += c22
+                                m22 += mFj * c22
+                                m02 += mFj * c02
+                                m12 += mFj * c12
+                                rows[work_at + 2, col] = mFi * c22
+                                rows[work_at + 4, col] = mFi * c02
+                                rows[work_at + 5, col] = mFi * c12
+                            if use_R or viscous_work:
+                                wpi = 0.0
+                                if use_R:
+                                    fn = _stress_factor(kind, dim, q, inv_wdp,
+                                                        stress_exponent)
+                                    a0, a1, a2 = _matvec(dim, R, i, d0, d1, d2)
+                                    b0, b1, b2 = _matvec(dim, R, j, d0, d1, d2)
+                                    wpi += fn * (w0 * a0 + w1 * a1 + w2 * a2)
+                                    wpj += fn * (w0 * b0 + w1 * b1 + w2 * b2)
+                                if viscous_work:
+                                    wpi -= 0.5 * visc * wx
+                                    wpj -= 0.5 * visc * wx
+                                wk += mFj * wpi
+                                wpj *= mFi
+                        else:
+                            for a in range(work_at, work_at + n_sym):
+                                rows[a, col] = 0.0
+                        rows[1, col] = wpj
+                    for kq in range(n):
+                        col = np.uint64(kq)
+                        ku = np.uint64(start + kq)
+                        j = np.uint64(pair_j[ku] if recorded else indices[ku])
+                        # column by column: a loop over the columns took a third longer
+                        # (LLVM vectorised it across the stack rows' stride)
+                        rates[t, j, 0] += rows[0, col]
+                        rates[t, j, 1] += rows[1, col]
+                        rates[t, j, work_at] += rows[work_at, col]
                         if dim >= 2:
-                            e01 = F * u0 * d1
-                            e10 = F * u1 * d0
-                            e11 = F * u1 * d1
-                            g01 += vol_j * e01
-                            g10 += vol_j * e10
-                            g11 += vol_j * e11
-                            rates[t, j, grad_at + 1] += vol_i * e01
-                            rates[t, j, grad_at + dim] += vol_i * e10
-                            rates[t, j, grad_at + dim + 1] += vol_i * e11
+                            rates[t, j, work_at + 1] += rows[work_at + 1, col]
+                            rates[t, j, work_at + 2] += rows[work_at + 2, col]
                         if dim == 3:
-                            e02 = F * u0 * d2
-                            e12 = F * u1 * d2
-                            e20 = F * u2 * d0
-                            e21 = F * u2 * d1
-                            e22 = F * u2 * d2
-                            g02 += vol_j * e02
-                            g12 += vol_j * e12
-                            g20 += vol_j * e20
-                            g21 += vol_j * e21
-                            g22 += vol_j * e22
-                            rates[t, j, grad_at + 2] += vol_i * e02
-                            rates[t, j, grad_at + dim + 2] += vol_i * e12
-                            rates[t, j, grad_at + 2 * dim] += vol_i * e20
-                            rates[t, j, grad_at + 2 * dim + 1] += vol_i * e21
-                            rates[t, j, grad_at + 2 * dim + 2] += vol_i * e22
-                    if do_work:
-                        # vbar_j - vbar_i: with x_ij, j's term too
-                        w0 = 0.5 * (u0 - o0)
-                        w1 = 0.5 * (u1 - o1)
-                        w2 = 0.5 * (u2 - o2)
-                        mFj = mj * F
-                        mFi = mi * F
-                        c00 = w0 * d0
-                        wx = c00
-                        m00 += mFj * c00
-                        rates[t, j, work_at] += mFi * c00
-                        if dim >= 2:
-                            c11 = w1 * d1
-                            c01 = w0 * d1 + w1 * d0
-                            wx += c11
-                            m11 += mFj * c11
-                            m01 += mFj * c01
-                            rates[t, j, work_at + 1] += mFi * c11
-                            rates[t, j, work_at + (2 if dim == 2 else 3)] += mFi * c01
-                        if dim == 3:
-                            c22 = w2 * d2
-                            c02 = w0 * d2 + w2 * d0
-                            c12 = w1 * d2 + w2 * d1
-                            wx += c22
-                            m22 += mFj * c22
-                            m02 += mFj * c02
-                            m12 += mFj * c12
-                            rates[t, j, work_at + 2] += mFi * c22
-                            rates[t, j, work_at + 4] += mFi * c02
-                            rates[t, j, work_at + 5] += mFi * c12
-                        if use_R or use_av:
-                            wpi = 0.0
-                            wpj = 0.0
-                            if use_R:
-                                fn = _stress_factor(kind, dim, q, inv_wdp, n_exp)
-                                a0, a1, a2 = _matvec(dim, R, i, d0, d1, d2)
-                                b0, b1, b2 = _matvec(dim, R, j, d0, d1, d2)
-                                wpi += fn * (w0 * a0 + w1 * a1 + w2 * a2)
-                                wpj += fn * (w0 * b0 + w1 * b1 + w2 * b2)
-                            if use_av:
-                                wpi -= 0.5 * visc * wx
-                                wpj -= 0.5 * visc * wx
-                            wk += mFj * wpi
-                            rates[t, j, 1] += mFi * wpj
+                            rates[t, j, work_at + 3] += rows[work_at + 3, col]
+                            rates[t, j, work_at + 4] += rows[work_at + 4, col]
+                            rates[t, j, work_at + 5] += rows[work_at + 5, col]
+                        if full_L:
+                            rates[t, j, grad_at] += rows[grad_at, col]
+                            if dim >= 2:
+                                rates[t, j, grad_at + 1] += rows[grad_at + 1, col]
+                                rates[t, j, grad_at + 2] += rows[grad_at + 2, col]
+                                rates[t, j, grad_at + 3] += rows[grad_at + 3, col]
+                            if dim == 3:
+                                rates[t, j, grad_at + 4] += rows[grad_at + 4, col]
+                                rates[t, j, grad_at + 5] += rows[grad_at + 5, col]
+                                rates[t, j, grad_at + 6] += rows[grad_at + 6, col]
+                                rates[t, j, grad_at + 7] += rows[grad_at + 7, col]
+                                rates[t, j, grad_at + 8] += rows[grad_at + 8, col]
                 rates[t, i, 0] += dr
                 rates[t, i, 1] += wk
                 if do_work:
@@ -536,12 +621,22 @@ def specialised(kind, dim):
                             s += rates[t, i, grad_at + a * dim + b]
                         L[i, a, b] = s
 
-    return force_pass, material_pass
+    return material_pass
+
+
+def _exponent(use_R, n_exp):
+    """The artificial stress's exponent (an integer >= 1, :class:`.solver.ArtificialStress`)
+    as a build constant: 0 when the term is off."""
+    return int(n_exp) if use_R else 0
 
 
 def force_pass(kind, dim, nq, offsets, indices, x, v, m, rho, h, c, P, R, e, p, alpha, beta,
                use_R, n_exp, inv_wdp, xsph_eps, alpha_u, acc, de, xsph, *, buffers, record):
-    """Momentum, conductivity and XSPH over a half list; see ``specialised(kind, dim)[0]``.
+    """Momentum, conductivity and XSPH of the owned particles over a half list.
+
+    As :func:`.equations.force_pass` over a particle set and itself, overwriting acc, de
+    (if alpha_u > 0) and xsph (if xsph_eps > 0); the pair record is filled over the half
+    list.
 
     Args:
         buffers: the :class:`ScatterBuffers` of this pass (:meth:`ScatterBuffers.for_pass`).
@@ -549,16 +644,21 @@ def force_pass(kind, dim, nq, offsets, indices, x, v, m, rho, h, c, P, R, e, p, 
             the same positions reads it).
     """
     bounds = chunk_bounds(offsets, buffers.key[0])
-    specialised(kind, dim)[0](
-        nq, offsets, indices, bounds, x, v, m, rho, h, c, P, R, e, p, alpha, beta, use_R,
-        n_exp, inv_wdp, xsph_eps, alpha_u, acc, de, xsph, buffers.force, buffers.heat,
-        buffers.xsph, *record.arrays())
+    compiled = force_kernel(kind, dim, alpha > 0.0 or beta > 0.0, _exponent(use_R, n_exp),
+                            alpha_u > 0.0, xsph_eps > 0.0)
+    compiled(nq, offsets, indices, bounds, x, v, m, rho, h, c, P, R, e, p, alpha, beta,
+             inv_wdp, xsph_eps, alpha_u, acc, de, xsph, buffers.force, buffers.heat,
+             buffers.xsph, *record.arrays())
 
 
 def material_pass(kind, dim, nq, offsets, indices, x, v, vo, m, rho, h, c, P, R, p, do_work,
                   full_L, alpha, beta, use_R, n_exp, inv_wdp, work, work_dev, L, drho,
                   volume_rate, *, buffers, record=None):
-    """Pair work and kinematic rates over a half list; see ``specialised(kind, dim)[1]``.
+    """Pair work and kinematic rates of the owned particles over a half list.
+
+    As :func:`.equations.material_pass` over a particle set and itself (x, vo: the force
+    pass's positions and velocities, v: after the kick), overwriting work, work_dev, L
+    (the dim x dim block, if full_L) and drho.
 
     Args:
         buffers: the :class:`ScatterBuffers` of this pass.
@@ -566,9 +666,11 @@ def material_pass(kind, dim, nq, offsets, indices, x, v, vo, m, rho, h, c, P, R,
             half list and positions, or None to evaluate the list.
     """
     bounds = chunk_bounds(offsets, buffers.key[0])
+    viscous = alpha > 0.0 or beta > 0.0
+    compiled = material_kernel(kind, dim, bool(do_work), bool(full_L), viscous and do_work,
+                               _exponent(use_R and do_work, n_exp), bool(volume_rate),
+                               record is not None)
     # the volumes once per particle, not a division per pair
-    specialised(kind, dim)[1](
-        nq, offsets, indices, bounds, x, v, vo, m, rho, m / rho, h, c, P, R, p, do_work,
-        full_L, alpha, beta, use_R, n_exp, inv_wdp, work, work_dev, L, drho, volume_rate,
-        buffers.rates,
-        *(_NO_RECORD if record is None else record.arrays()))
+    compiled(nq, offsets, indices, bounds, x, v, vo, m, rho, m / rho, h, c, P, R, p, alpha,
+             beta, inv_wdp, work, work_dev, L, drho, buffers.rates,
+             *(_NO_RECORD if record is None else record.arrays()))
