@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 
-from dolfinx_sph.sph.problems import NOH, SOD, noh_1d, sod_shock_tube
+from mpi4py import MPI
+
+from dolfinx_sph.sph.problems import NOH, SOD, noh_1d, noh_2d, sod_shock_tube
 
 
 def _crossing(x, f, level, lo, hi):
@@ -76,6 +78,48 @@ def test_noh_post_shock_density_and_energy():
     e1 = solver.kinetic_energy() + solver.internal_energy()
     assert abs(e1 - e0) <= 1e-12 * e0
 
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="symmetry planes: a serial set-up")
+def test_noh_2d_post_shock_density_and_energy():
+    """2-D Noh (verification.md §3): rho = 16 behind the shock at r = t/3, rho0 (1 + t/r)
+    ahead of it, on a quarter disk between two symmetry planes.
+
+    Wall heating reaches further from the axis than in 1-D: the inner half of the shocked
+    gas (r < t/6) is left out of the plateau check, as is the smeared front (within 2 h).
+    """
+    setup = noh_2d()
+    solver = setup.solver()
+    e0 = solver.kinetic_energy() + solver.internal_energy()
+    solver.run(setup.t_end)
+    ps = solver.ps
+    no = ps.n_owned
+    r = np.linalg.norm(ps.x[:no], axis=1)
+    rho = ps.rho[:no]
+    r_shock = NOH["shock_speed"] * setup.t_end
+    h = float(ps.h.max())
+    plateau = (r > 0.5 * r_shock) & (r < r_shock - 2.0 * h)
+    assert plateau.sum() >= 1000
+    assert np.abs(rho[plateau] / NOH["rho_post"][2] - 1.0).max() < 0.05
+    assert ps.e[:no][plateau].mean() == pytest.approx(0.5 * NOH["u0"] ** 2, rel=0.02)
+    assert np.abs(ps.v[:no][plateau]).max() < 0.02
+    # ahead of the shock and inside the disk's edge (at 1 - u0 t): the converging inflow
+    r_edge = 1.0 - NOH["u0"] * setup.t_end
+    ahead = (r > r_shock + 3.0 * h) & (r < r_edge - 3.0 * h)
+    exact = NOH["rho0"] * (1.0 + NOH["u0"] * setup.t_end / r[ahead])
+    assert np.abs(rho[ahead] / exact - 1.0).max() < 0.01
+    # the front: the radial profile's half-way crossing within two spacings of t/3 (the
+    # 2-D front's smearing puts it one spacing out)
+    dx = setup.info["dx"]
+    edges = np.arange(0.75 * r_shock, 1.25 * r_shock, dx)
+    profile = np.array([rho[(r >= a) & (r < a + dx)].mean() for a in edges])
+    level = 0.5 * (NOH["rho_post"][2] + NOH["rho0"] * (1.0 + 1.0 / NOH["shock_speed"]))
+    r_front = _crossing(edges + 0.5 * dx, profile, level, 0.75 * r_shock, 1.25 * r_shock)
+    assert abs(r_front - r_shock) < 2.0 * dx
+    # the mirror images' pair work is the exact counterpart of their forces too
+    e1 = solver.kinetic_energy() + solver.internal_energy()
+    assert abs(e1 - e0) <= 1e-12 * e0
 
 def _expanding_slab(h_max_factor):
     """A 1-D slab of ideal gas (gamma 1.4) at rest, free at both ends, expanding into

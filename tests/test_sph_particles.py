@@ -26,6 +26,24 @@ def test_generators_mass_and_h():
     assert rad.min() > 0.03 and rad.max() < 0.04
 
 
+
+def test_ring_sector_is_a_part_of_the_ring_kept_off_its_edges():
+    """A quarter ring: a quarter of the ring's mass exactly, every particle half a
+    circle spacing or more inside the two edges (none on a symmetry plane), and mirrored
+    twice it is a whole ring of the same spacing."""
+    dx, rho = 1e-3, 1200.0
+    q = ring([0, 0], 0.0, 0.02, dx, rho, sector=0.5 * np.pi)
+    assert q.m.sum() == pytest.approx(rho * np.pi * 0.02 ** 2 / 4.0, rel=1e-12)
+    rad = np.linalg.norm(q.x, axis=1)
+    phi = np.arctan2(q.x[:, 1], q.x[:, 0])
+    gap = np.minimum(phi, 0.5 * np.pi - phi) * rad  # arc length to the nearer edge
+    assert gap.min() > 0.3 * dx
+    whole = np.concatenate([q.x, q.x * [-1, 1], q.x * [1, -1], -q.x])
+    spacing = [np.sort(np.linalg.norm(whole - p, axis=1))[1] for p in whole[::97]]
+    assert 0.6 * dx < min(spacing) and max(spacing) < 1.2 * dx
+    with pytest.raises(ValueError, match="sector"):
+        ring([0, 0], 0.0, 0.02, dx, rho, sector=0.0)
+
 def test_shells_ball_is_round_with_exact_mass():
     """Concentric shells: exact mass, a particle at each pole on the axis, and the outer
     shell at R - dx / 2 all round (a lattice sphere is flat at its poles)."""

@@ -302,21 +302,30 @@ def _layer_radii(name, r_inner, r_outer, dx):
     return r_inner + (np.arange(nlayer) + 0.5) * dx
 
 
-def ring(centre, r_inner, r_outer, dx, rho0, **options):
+def ring(centre, r_inner, r_outer, dx, rho0, *, sector=2.0 * np.pi, **options):
     """2-D ring (annulus) of concentric particle circles of spacing dx.
 
-    Circle k has radius ``r_inner + (k + 1/2) dx`` and ``round(2 pi r / dx)`` equally
+    Circle k has radius ``r_inner + (k + 1/2) dx`` and ``round(sector r / dx)`` equally
     spaced particles; each particle's mass is rho0 times its share of the circle's band
     area (about rho0 dx^2), so that the ring's mass is exact.
+
+    Args:
+        sector: the angle the ring spans from the first axis, rad (the whole ring by
+            default). A part of the ring keeps its particles half a spacing off its two
+            edges, so that a sector of pi/2 between two symmetry planes is a whole ring.
     """
+    if not 0.0 < sector <= 2.0 * np.pi:
+        raise ValueError(f"ring: sector must be in (0, 2 pi] rad, got {sector:g}")
     radii = _layer_radii("ring", r_inner, r_outer, dx)
     centre = np.asarray(centre, dtype=np.float64)
+    whole = sector == 2.0 * np.pi
     pts, mass = [], []
     for k, r in enumerate(radii):
-        count = max(int(round(2.0 * np.pi * r / dx)), 1)
-        phi = 2.0 * np.pi * (np.arange(count) + 0.5 * (k % 2)) / count
+        count = max(int(round(sector * r / dx)), 1)
+        # a whole ring's circles alternate their phase; a part keeps off its edges
+        phi = sector * (np.arange(count) + (0.5 * (k % 2) if whole else 0.5)) / count
         pts.append(centre + r * np.stack([np.cos(phi), np.sin(phi)], axis=1))
-        mass.append(np.full(count, rho0 * 2.0 * np.pi * r * dx / count))
+        mass.append(np.full(count, rho0 * sector * r * dx / count))
     return from_points(np.concatenate(pts), dx, rho0, mass=np.concatenate(mass), **options)
 
 

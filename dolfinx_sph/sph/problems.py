@@ -14,6 +14,7 @@ from ..materials import Elastic, IdealGasEOS, LinearEOS, Material, MaterialTable
 from .neighbours import neighbour_pairs
 from .particles import FLAG_FIXED, box, from_points, merge, ring
 from .solver import ArtificialStress, SPHSolver
+from .symmetry import SymmetryPlane
 
 #: Sod shock tube (Toro 2009, test 1), reference values at t = 0.2 (verification.md §3).
 SOD = {"gamma": 1.4, "rho_l": 1.0, "p_l": 1.0, "rho_r": 0.125, "p_r": 0.1, "x0": 0.5,
@@ -112,6 +113,30 @@ def noh_1d(*, n=200, eta=1.3, t_end=0.6, kernel="cubic_spline"):
     return Setup(ps, _gas_table(NOH["gamma"]),
                  dict(kernel=kernel, alpha=1.0, beta=2.0, density="summation",
                       conductivity=1.0), t_end, dict(dx=dx))
+
+
+def noh_2d(*, dx=0.005, eta=1.2, t_end=0.6, kernel="cubic_spline"):
+    """2-D (cylindrical) Noh problem on the disk r < 1: u = -u0 r/|r|, rho 1, e = 0,
+    gamma 5/3; shock at r = t/3, rho 16 behind it, rho0 (1 + u0 t / r) ahead of it.
+
+    The quarter x, y > 0 between two symmetry planes, of concentric particle circles
+    (:func:`.particles.ring`, sector pi/2: none on the planes); the options of
+    :func:`noh_1d`. The shocked gas's density converges at first order in dx: 15.1 at
+    dx = 0.01 and 15.6 at 0.005 over 0.1 < r < t/3 - 2h at t = 0.6 (docs/sph.md).
+
+    Args:
+        dx: spacing of the particle circles.
+        eta: h / dx.
+        t_end: end time (shock at t_end/3).
+        kernel: kernel name.
+    """
+    ps = ring([0.0, 0.0], 0.0, 1.0, dx, NOH["rho0"], sector=0.5 * np.pi, eta=eta)
+    ps.v[:] = -NOH["u0"] * ps.x / np.linalg.norm(ps.x, axis=1)[:, None]
+    return Setup(ps, _gas_table(NOH["gamma"]),
+                 dict(kernel=kernel, alpha=1.0, beta=2.0, density="summation",
+                      conductivity=1.0,
+                      symmetry=(SymmetryPlane(axis=0), SymmetryPlane(axis=1))),
+                 t_end, dict(dx=dx))
 
 
 def elastic_table(rho0, K, G, name="elastic solid"):
