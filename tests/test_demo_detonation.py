@@ -58,15 +58,17 @@ def test_detonation_cylinder_resumes_from_its_checkpoint(tmp_path, monkeypatch):
     """The quick run stopped by --stop-after, resumed, killed 15 steps after its last
     checkpoint and resumed again ends where the uninterrupted run ends: the same number of
     steps, the walls' velocities and positions to 1e-5 relative, the energy drift to 1e-8 of
-    the charge's energy, every history row once (its times to 1e-7 relative, its energy
+    the charge's energy, every history row once (its times to 1e-5 relative, its energy
     account to 1e-5 of the charge's energy) and every output instant once in the XDMF and
     particle series. Not to round-off: the neighbour list is built anew at each restart, and
     the round-off of its new summation order can move a discrete event of the coupling by a
-    step (a virtual particle's nearest facet changing hands as the shell moves). Measured,
-    stopped at step 40 and resumed: the history the same to 1e-16 up to step 63, then at
-    step 64 one such event: v_quarter 2.6e-7 relative, the times 1.9e-9, the kinetic
-    energies 2.2e-7 of the charge's energy. A state the checkpoint lost would show far above
-    these bounds."""
+    step (a virtual particle's nearest facet changing hands as the shell moves). Measured
+    (2026-12-24, throw-away scripts with this test's steps): the walls 1.1e-6 relative, the
+    times 6.2e-7, the kinetic energies 1.2e-6 of the charge's energy, the energy drift 7e-10;
+    whether an event moves depends on the round-off (stopped at step 40 the code before the
+    vectorised pair loops moved none: times 1.9e-9; stopped at step 30 it moved one: times
+    5.5e-7). A state the checkpoint lost shows far above these bounds: resumed without the
+    step history (the last dt), the times are 1.9e-3 off and the walls 1.6e-3-5.3e-3."""
     demo = load_script("demos", "detonation_cylinder")
     straight = demo.main(["--quick", "--output", str(tmp_path / "straight")])
     out = str(tmp_path / "parts")
@@ -93,7 +95,7 @@ def test_detonation_cylinder_resumes_from_its_checkpoint(tmp_path, monkeypatch):
     history = [np.genfromtxt(os.path.join(folder, "history.csv"), delimiter=",", names=True)
                for folder in (str(tmp_path / "straight"), out)]
     assert len(history[0]) == len(history[1]) == straight["steps"] + 1
-    assert np.allclose(history[1]["t"], history[0]["t"], rtol=1e-7, atol=0.0)
+    assert np.allclose(history[1]["t"], history[0]["t"], rtol=1e-5, atol=0.0)
     scale = history[0]["energy_total"][0]
     for name in ("energy_total", "fe_kinetic", "sph_kinetic", "sph_internal"):
         assert np.abs(history[1][name] - history[0][name]).max() <= 1e-5 * scale, name
@@ -101,7 +103,7 @@ def test_detonation_cylinder_resumes_from_its_checkpoint(tmp_path, monkeypatch):
                             ("particles.pvd", r'timestep="([^"]+)"')):
         times = [np.array(re.findall(pattern, open(os.path.join(folder, series)).read()),
                           dtype=float) for folder in (str(tmp_path / "straight"), out)]
-        assert len(times[1]) == len(times[0]) and np.allclose(times[1], times[0], rtol=1e-7)
+        assert len(times[1]) == len(times[0]) and np.allclose(times[1], times[0], rtol=1e-5)
 
 
 @pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="the FE-SPH coupling is serial so far")
