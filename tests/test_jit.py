@@ -108,7 +108,6 @@ def test_every_specialised_build_has_a_name_of_its_own():
     for kind in KERNEL_NAMES.values():
         for dim in (1, 2, 3):
             names += [_symbol_name(k) for k in equations.specialised(kind, dim)]
-            # every set of terms of the half passes
             # every set of terms of the half passes (the artificial stress: off, n = 2, 4)
             for v, n, c, x in itertools.product((False, True), (0, 2, 4), (False, True),
                                                 (False, True)):

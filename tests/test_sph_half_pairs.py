@@ -41,10 +41,6 @@ def _listed_cloud(dim, seed=3):
     return fields, nq, off, ind
 
 
-def _relative(a, b):
-    return float(np.abs(a - b).max() / np.abs(a).max())
-
-
 def _agree(a, b):
     """b equals a to round-off of a's largest entry (exactly where a is all zero: a term
     that is off)."""
@@ -154,28 +150,28 @@ def test_scaled_gather_passes_scale_the_stress_terms_only(dim):
     stress = forces(P, R, m, 0.0, 0.0, True, 0.0)
     viscous = forces(zero_P, zero_R, m, 1.0, 2.0, False, 0.3)
     fused = forces(P, R, m, 1.0, 2.0, True, 0.3, query_scale=factor[:nq])
-    assert _relative(factor[:nq, None] * stress[0] + viscous[0], fused[0]) < ROUND_OFF
-    assert _relative(viscous[2], fused[2]) < ROUND_OFF  # XSPH
+    assert _agree(factor[:nq, None] * stress[0] + viscous[0], fused[0])
+    assert _agree(viscous[2], fused[2])  # XSPH
     stress = rates(P, R, p, m, 0.0, 0.0, True)
     viscous = rates(zero_P, zero_R, np.zeros_like(p), m, 1.0, 2.0, False)
     fused = rates(P, R, p, m, 1.0, 2.0, True, query_scale=factor[:nq])
     scaled = factor[:nq]
-    assert _relative(scaled * stress[0] + viscous[0], fused[0]) < ROUND_OFF  # work
-    assert _relative(scaled * stress[1], fused[1]) < ROUND_OFF  # deviatoric work
-    assert _relative(scaled[:, None, None] * stress[2], fused[2]) < ROUND_OFF  # L
-    assert _relative(scaled * stress[3], fused[3]) < ROUND_OFF  # drho
+    assert _agree(scaled * stress[0] + viscous[0], fused[0])  # work
+    assert _agree(scaled * stress[1], fused[1])  # deviatoric work
+    assert _agree(scaled[:, None, None] * stress[2], fused[2])  # L
+    assert _agree(scaled * stress[3], fused[3])  # drho
     # neighbour factors: the stress part with the neighbours' masses scaled
     stress = forces(P, R, factor * m, 0.0, 0.0, True, 0.0)
     viscous = forces(zero_P, zero_R, m, 1.0, 2.0, False, 0.3)
     fused = forces(P, R, m, 1.0, 2.0, True, 0.3, neighbour_scale=factor)
-    assert _relative(stress[0] + viscous[0], fused[0]) < ROUND_OFF
+    assert _agree(stress[0] + viscous[0], fused[0])
     stress = rates(P, R, p, factor * m, 0.0, 0.0, True)
     viscous = rates(zero_P, zero_R, np.zeros_like(p), m, 1.0, 2.0, False)
     fused = rates(P, R, p, m, 1.0, 2.0, True, neighbour_scale=factor)
-    assert _relative(stress[0] + viscous[0], fused[0]) < ROUND_OFF
+    assert _agree(stress[0] + viscous[0], fused[0])
     for a, b in zip(stress[1:], fused[1:]):
-        assert _relative(a, b) < ROUND_OFF
+        assert _agree(a, b)
     # and without factors the pass is the unscaled one
     plain = forces(P, R, m, 1.0, 2.0, True, 0.3)
-    assert _relative(plain[0], forces(P, R, m, 1.0, 2.0, True, 0.3,
-                                      query_scale=np.ones(nq))[0]) < ROUND_OFF
+    assert _agree(plain[0], forces(P, R, m, 1.0, 2.0, True, 0.3,
+                                  query_scale=np.ones(nq))[0])

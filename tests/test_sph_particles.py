@@ -28,9 +28,10 @@ def test_generators_mass_and_h():
 
 
 def test_ring_sector_is_a_part_of_the_ring_kept_off_its_edges():
-    """A quarter ring: a quarter of the ring's mass exactly, every particle half a
-    circle spacing or more inside the two edges (none on a symmetry plane), and mirrored
-    twice it is a whole ring of the same spacing."""
+    """A quarter ring: a quarter of the ring's mass exactly, every particle more than 0.3
+    spacings inside the two edges (none on a symmetry plane; half a spacing but for the
+    rounding of the inner circles' counts), and mirrored twice it is a whole ring of the
+    same spacing."""
     dx, rho = 1e-3, 1200.0
     q = ring([0, 0], 0.0, 0.02, dx, rho, sector=0.5 * np.pi)
     assert q.m.sum() == pytest.approx(rho * np.pi * 0.02 ** 2 / 4.0, rel=1e-12)

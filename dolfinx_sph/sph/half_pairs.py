@@ -244,7 +244,8 @@ def force_kernel(kind, dim, viscous, stress_exponent, conduction, xsph):
                                                  beta, vd0 * d0 + vd1 * d1 + vd2 * d2,
                                                  0.5 * (ci + c[j]) if viscous else 0.0,
                                                  rhom)
-                        F = F if r2 < _SUPPORT2 * hij * hij else 0.0  # the skin's pairs
+                        inside = r2 < _SUPPORT2 * hij * hij  # else one of the skin's pairs
+                        F = F if inside else 0.0
                         # (P_i + P_j) . x_ij: the sum over the upper triangles (P symmetric)
                         q00, q11, q22, q01, q02, q12 = _upper(dim, P, j)
                         t0, t1, t2 = _sym_matvec(pi00 + q00, pi11 + q11, pi22 + q22,
@@ -283,7 +284,7 @@ def force_kernel(kind, dim, viscous, stress_exponent, conduction, xsph):
                             rows[at_heat, col] = mi * flux
                         if xsph:
                             w = norm / (hij ** dim) * shape(kind, dim, q) / rhom
-                            w = w if r2 < _SUPPORT2 * hij * hij else 0.0
+                            w = w if inside else 0.0
                             s0 -= mj * w * vd0
                             rows[at_xsph, col] = mi * w * vd0
                             if dim >= 2:
