@@ -1,7 +1,9 @@
 """Benchmark of the SPH step (not a test): rubber rings 2-D and 3-D elastic blocks.
 
 Prints particle-steps/s, ns per pair interaction and the split between neighbour search
-and the rate passes for 1 and 2 threads; the last line is one JSON object. Throughput per
+and the rate passes for 1 and 2 threads, and the rate with the neighbour search amortised
+in (one rebuild per the steps the particles' drift allows: the blocks are compressed at
+an impact's rate, IMPACT_SPEED); the last line is one JSON object. Throughput per
 core is computed from the process CPU time (the machine may be shared: wall time then
 measures the other load too); the two-thread speed-up from wall time. Under mpirun it
 measures the distributed solver instead (one thread per rank, wall time of the slowest
@@ -15,6 +17,7 @@ rank, ghost traffic and migration included).
 import argparse
 import json
 import logging
+import math
 import time
 
 import numba
@@ -34,12 +37,18 @@ def _rings():
     return setup.particles, setup.table, setup.options
 
 
+#: Speed of the blocks' top face towards their bottom one, m/s: an impact's range of
+#: particle velocities, which ages the neighbour list as an impact does.
+IMPACT_SPEED = 100.0
+
+
 def _block(n):
     side = round(n ** (1.0 / 3.0))
     dx = 1.0e-3
     ps = box([0.0] * 3, [side * dx] * 3, dx, 2700.0, eta=1.2)
     rng = np.random.default_rng(0)
-    ps.v[:] = 1.0 * rng.standard_normal(ps.v.shape)  # some motion, so the list ages
+    ps.v[:] = 1.0 * rng.standard_normal(ps.v.shape)
+    ps.v[:, 2] -= IMPACT_SPEED * ps.x[:, 2] / (side * dx)  # a uniform compression
     return ps, elastic_table(2700.0, 68.6e9, 26.3e9), dict(alpha=1.0, beta=2.0)
 
 
@@ -47,6 +56,11 @@ def _block(n):
 CASES = {"rings": _rings, "block1e4": lambda: _block(10**4),
          "block1e5": lambda: _block(10**5), "block1e6": lambda: _block(10**6)}
 
+
+#: Steps before the timed blocks: numba compiles in the first, and the half list's skin
+#: follows the drift measured over the first filters (neighbours.STEPS_PER_FILTER), as in
+#: a run of many steps.
+WARM_UP = 30
 
 #: Neighbour-list builds timed on their own per case; the fastest is reported.
 BUILDS = 5
@@ -60,7 +74,7 @@ def measure(name, make, threads, steps, repeats):
     ps, table, options = make()
     solver = SPHSolver(ps, table, **options)
     dt = solver.stable_dt()
-    for _ in range(3):  # compile and warm up
+    for _ in range(WARM_UP):
         solver.step(dt)
     best = None
     for _ in range(repeats):
@@ -76,14 +90,31 @@ def measure(name, make, threads, steps, repeats):
         if best is None or wall < best[0]:
             best = (wall, cpu, dict(solver.timings), solver.neighbours.n_builds - builds0)
     wall, cpu, timings, rebuilds = best
-    # one list build on its own (the best of BUILDS), in steps: its amortised share is this
-    # over the steps between rebuilds (the particles' drift against the skin sets them)
-    ps = solver.ps
-    build = np.inf
+    # a rebuild on its own (the best of BUILDS: the cell sort and the lists) and a filter
+    # of the half list, and how often they come at the particles' drift (linear over a few
+    # steps): the half list is filtered each time the drift has used up its skin, and the
+    # full list rebuilt instead when it has less than one more half skin left, so after
+    # floor(skin / half_skin) half skins with one filter fewer in between. The amortised
+    # rate carries those, whichever block was the fastest.
+    rebuild = refilter = np.inf
+    nb = solver.neighbours
     for _ in range(BUILDS):
         t1 = time.perf_counter()
-        solver.neighbours.build(ps.x, ps.h, ps.n_owned)
-        build = min(build, time.perf_counter() - t1)
+        solver.rebuild_neighbours()
+        rebuild = min(rebuild, time.perf_counter() - t1)
+    for _ in range(BUILDS):
+        t1 = time.perf_counter()
+        nb.filter_half(solver.ps.x, solver.ps.h)
+        refilter = min(refilter, time.perf_counter() - t1)
+    drift_steps = 3
+    for _ in range(drift_steps):
+        solver.step(dt)
+    per_step = nb.drift(solver.ps.x, solver.ps.h) / drift_steps
+    halves = math.floor(nb.skin / nb.half_skin)
+    steps_per_rebuild = halves * nb.half_skin / per_step
+    filters_per_rebuild = halves - 1
+    amortised = ((wall - timings["search"]) / steps
+                 + (rebuild + filters_per_rebuild * refilter) / steps_per_rebuild)
     n = solver.ps.n_owned
     listed = int(solver.neighbours.offsets[-1])  # neighbours in the list (with skin)
     pairs = int(solver.neighbours.half_offsets[-1])  # pairs, each once, that the passes run
@@ -91,6 +122,8 @@ def measure(name, make, threads, steps, repeats):
     out = {
         "case": name, "threads": threads, "particles": n, "steps": steps,
         "neighbours_per_particle": listed / n,
+        "pass_pairs_per_particle": pairs / n,
+        "half_skin_over_skin": solver.neighbours.half_skin / solver.neighbours.skin,
         "particle_steps_per_s": n * steps / wall,
         "particle_steps_per_cpu_s": n * steps / cpu,
         "ns_per_pair": 1e9 * passes / (2.0 * pairs * steps),
@@ -98,18 +131,27 @@ def measure(name, make, threads, steps, repeats):
         "passes_fraction": passes / wall,
         "material_fraction": timings["material"] / wall,
         "rebuilds": rebuilds,
-        "build_ms": 1e3 * build,
-        "build_in_steps": build / (wall / steps),
+        "rebuild_ms": 1e3 * rebuild,
+        "rebuild_in_steps": rebuild / (wall / steps),
+        "steps_per_rebuild": steps_per_rebuild,
+        "filter_ms": 1e3 * refilter,
+        "filters_per_rebuild": filters_per_rebuild,
+        "particle_steps_per_s_amortised": n / amortised,
         # ns per particle-step of each stage of SPHSolver.step (one thread: CPU time)
         "stage_ns": {key: 1e9 * value / (n * steps) for key, value in timings.items()},
     }
     print(f"{name:10s} threads={threads} N={n:8d} nbrs={out['neighbours_per_particle']:5.1f} "
+          f"(pairs in the passes {out['pass_pairs_per_particle']:.1f}, half skin "
+          f"{out['half_skin_over_skin']:.2f} skin) "
           f"{out['particle_steps_per_s']:.3e} particle-steps/s (wall), "
           f"{out['particle_steps_per_cpu_s']:.3e} per CPU s  "
           f"{out['ns_per_pair']:.1f} ns/pair/pass  search {100 * out['search_fraction']:.0f}%"
           f"  passes {100 * out['passes_fraction']:.0f}%  material "
-          f"{100 * out['material_fraction']:.0f}%  rebuilds {out['rebuilds']}  a build = "
-          f"{out['build_in_steps']:.2f} steps ({out['build_ms']:.1f} ms)\n"
+          f"{100 * out['material_fraction']:.0f}%  rebuilds {out['rebuilds']}\n"
+          f"{'':10s} a rebuild = {out['rebuild_in_steps']:.2f} steps "
+          f"({out['rebuild_ms']:.1f} ms), one every {steps_per_rebuild:.0f} steps with "
+          f"{filters_per_rebuild:.0f} filters ({out['filter_ms']:.1f} ms) between: "
+          f"amortised {out['particle_steps_per_s_amortised']:.3e} particle-steps/s\n"
           f"{'':10s} ns per particle-step: "
           + "  ".join(f"{key} {value:.0f}" for key, value in out["stage_ns"].items()))
     return out

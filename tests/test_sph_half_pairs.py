@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from dolfinx_sph.sph import equations, half_pairs
-from dolfinx_sph.sph.neighbours import neighbour_pairs
+from dolfinx_sph.sph.kernels import SUPPORT
+from dolfinx_sph.sph.neighbours import neighbour_pairs, pairs_within, upper_pairs
 
 #: Relative agreement of two summation orders of the same pair terms.
 ROUND_OFF = 1e-12
@@ -49,11 +50,13 @@ def _agree(a, b):
 
 def test_upper_pairs_hold_each_pair_once_and_keep_ghosts():
     s = _cloud(2)
-    nq = s["x"].shape[0] - GHOSTS
-    off, ind = neighbour_pairs(s["x"], s["h"], n_query=nq)
-    hoff, hind = half_pairs.upper_pairs(off, ind, nq)
+    x, h = s["x"], s["h"]
+    nq = x.shape[0] - GHOSTS
+    skin = 0.3 * h.max()
+    off, ind = neighbour_pairs(x, h, n_query=nq, skin=skin)
     rows = np.repeat(np.arange(nq), np.diff(off))
     full = {(min(i, j), max(i, j)) for i, j in zip(rows, ind)}
+    hoff, hind = upper_pairs(off, ind, nq)
     half_rows = np.repeat(np.arange(nq), np.diff(hoff))
     half = list(zip(half_rows, hind))
     assert len(half) == len(set(half)) == len(full)
@@ -61,6 +64,13 @@ def test_upper_pairs_hold_each_pair_once_and_keep_ghosts():
     assert all(j > i for i, j in half)
     bounds = half_pairs.chunk_bounds(hoff, 3)
     assert bounds[0] == 0 and bounds[-1] == nq and np.all(np.diff(bounds) >= 0)
+    # filtered to a smaller skin: exactly the pairs within the support plus that skin,
+    # in the list's order
+    near = [(i, j) for i, j in half if np.linalg.norm(x[i] - x[j])
+            < 0.5 * SUPPORT * (h[i] + h[j]) + 0.1 * skin]
+    assert 0 < len(near) < len(half)
+    noff, nind = pairs_within(hoff, hind, nq, x, h, skin=0.1 * skin)
+    assert list(zip(np.repeat(np.arange(nq), np.diff(noff)), nind)) == near
 
 
 #: Sets of terms (each compiles its own passes): (alpha, beta, artificial stress, its
@@ -89,7 +99,7 @@ def test_half_passes_equal_the_gather_passes(dim, terms, threads):
 def _compare(dim, options, full_L):
     (x, v, vo, m, rho, h, c, e, p, P, R), nq, off, ind = _listed_cloud(dim)
     n = x.shape[0]
-    hoff, hind = half_pairs.upper_pairs(off, ind, nq)
+    hoff, hind = upper_pairs(off, ind, nq)
     alpha, beta, use_R, n_exp, inv_wdp = options[:5]
     gather = [np.zeros((nq, dim)), np.zeros(nq), np.zeros((nq, dim))]
     equations.force_pass(0, dim, nq, off, ind, x, vo, m, rho, h, c, P, R, e, p,

@@ -5,6 +5,7 @@ import pytest
 
 from mpi4py import MPI
 
+from dolfinx_sph.sph.kernels import SUPPORT
 from dolfinx_sph.sph.problems import NOH, SOD, noh_1d, noh_2d, sod_shock_tube
 
 
@@ -43,6 +44,32 @@ def test_sod_waves_and_plateaus(sod):
     assert rho[right].mean() == pytest.approx(s["rho_star_r"], rel=0.03)
     assert p[left | right].mean() == pytest.approx(s["p_star"], rel=0.03)
     assert u[left | right].mean() == pytest.approx(s["u_star"], rel=0.03)
+
+
+def test_every_force_pass_has_every_pair_while_h_evolves():
+    """Sod evolves h after the step's list check (its first step most: the initial h
+    does not match the summation density): every force pass must still find every pair
+    within the support (a brute-force search; it missed pairs before the check was
+    repeated for evolving h)."""
+    setup = sod_shock_tube(n_left=80, n_wall=4)
+    solver = setup.solver()
+    nb = solver.neighbours
+    for _ in range(40):
+        solver.compute_forces()
+        ps = solver.ps
+        n = ps.n_owned
+        x, h = ps.x[:, 0], ps.h
+        inside = np.abs(x[:n, None] - x[None, :]) < 0.5 * SUPPORT * (h[:n, None] + h[None, :])
+        np.fill_diagonal(inside, False)
+        rows, cols = np.nonzero(inside)
+        upper = {(i, j) for i, j in zip(rows, cols) if j > i}
+        half = {(i, int(j)) for i in range(n)
+                for j in nb.half_indices[nb.half_offsets[i]:nb.half_offsets[i + 1]]}
+        assert upper <= half
+        dt = solver.stable_dt()
+        solver.kick_drift(dt)
+        solver.update_material(dt)
+    assert nb.n_filters > nb.n_builds  # the half list was filtered on its own too
 
 
 def test_noh_post_shock_density_and_energy():

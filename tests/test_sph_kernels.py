@@ -165,21 +165,70 @@ def test_both_list_builds_match_brute_force(monkeypatch, one_pass_slots):
     assert _pairs(off, ind) == _brute(x, h, x, h, True)
 
 
-def test_verlet_list_rebuilds_only_past_half_skin():
+def _holds_every_pair(vl, x, h):
+    """Both lists of vl hold every pair within the support at x, h (the half list once)."""
+    pairs = _brute(x, h, x, h, True)
+    upper = {(i, j) for i, j in pairs if j > i}
+    return pairs <= _pairs(vl.offsets, vl.indices) \
+        and upper <= _pairs(vl.half_offsets, vl.half_indices)
+
+
+@pytest.mark.parametrize("speed, standalone_filters", [(0.01, True), (0.1, False)])
+def test_verlet_lists_hold_every_pair_as_particles_drift(speed, standalone_filters):
+    """Particles drifting at `speed` skins per step (each its own direction): after every
+    step both lists hold every pair. Slowly, the half list gets a skin of its own, much
+    smaller, and is filtered between rebuilds; fast, it keeps the whole skin and only
+    rebuilds come (one every skin / (2 speed) steps or later)."""
     rng = np.random.default_rng(3)
     x = rng.random((400, 2))
     h = np.full(400, 0.05)
     vl = VerletList(skin_factor=0.4)
     assert vl.update(x, h, 400)
-    assert vl.n_builds == 1
     skin = vl.skin
-    # every particle moves by less than skin/2: the list stays, and still holds every pair
-    step = 0.45 * skin * rng.standard_normal((400, 2)) / np.sqrt(2.0)
-    step *= np.minimum(1.0, 0.49 * skin / np.linalg.norm(step, axis=1))[:, None]
-    x2 = x + step
-    assert not vl.update(x2, h, 400)
-    assert _brute(x2, h, x2, h, True) <= _pairs(vl.offsets, vl.indices)
-    # one particle moving past skin/2 triggers a rebuild
-    x2[0] += 0.6 * skin
-    assert vl.update(x2, h, 400)
-    assert vl.n_builds == 2
+    direction = rng.standard_normal((400, 2))
+    velocity = speed * skin * direction / np.linalg.norm(direction, axis=1)[:, None]
+    steps = 60
+    smaller = 0
+    for _ in range(steps):
+        x = x + velocity
+        vl.update(x, h, 400)
+        assert _holds_every_pair(vl, x, h)
+        smaller += vl.half_indices.shape[0] < vl.upper_indices.shape[0]
+    assert vl.n_builds - 1 <= steps * 2 * speed  # no rebuild before the skin is used up
+    if standalone_filters:
+        assert vl.n_filters > 2 * vl.n_builds
+        assert vl.half_skin < 0.5 * skin and smaller > steps - 5
+    else:
+        assert vl.n_filters == vl.n_builds and vl.half_skin == skin and smaller == 0
+    with pytest.raises(ValueError, match="steps_per_filter must be >= 0"):
+        VerletList(steps_per_filter=-1)
+
+
+def test_verlet_list_ignores_a_common_motion():
+    """A pair's distance changes by at most |u_i - u_j|: a translated set keeps its list,
+    and an impactor closing on a target at rest is rebuilt after one skin, not half."""
+    rng = np.random.default_rng(5)
+    target = rng.random((300, 3)) * [1.0, 1.0, 0.5]
+    impactor = rng.random((300, 3)) * [1.0, 1.0, 0.5] + [0.0, 0.0, 0.52]
+    x = np.vstack([target, impactor])
+    h = np.full(600, 0.06)
+    vl = VerletList(skin_factor=0.4, steps_per_filter=0)  # one skin: the half list's too
+    vl.update(x, h, 600)
+    skin = vl.skin
+    jitter = 0.05 * skin * rng.uniform(-1.0, 1.0, (600, 3)) / np.sqrt(3.0)
+    # 20 skins of translation (and a little jitter): the same lists, every pair in them
+    moved = x + [3.0 * skin, -20.0 * skin, 1.0 * skin] + jitter
+    assert vl.action(moved, h, 600) is None
+    assert _holds_every_pair(vl, moved, h)
+    assert vl.drift(moved, h) == pytest.approx(np.ptp(jitter, axis=0).dot(
+        np.ptp(jitter, axis=0)) ** 0.5, rel=1e-12)
+    # the impactor closes by 0.95 skin (the 2 max|u| bound rebuilt past 0.5): the same
+    # lists, and they hold every pair, those formed across the gap too
+    closing = x.copy()
+    closing[300:, 2] -= 0.95 * skin
+    assert vl.action(closing, h, 600) is None
+    assert _brute(closing, h, closing, h, True) - _brute(x, h, x, h, True)
+    assert _holds_every_pair(vl, closing, h)
+    closing[300:, 2] -= 0.1 * skin
+    assert vl.update(closing, h, 600)
+    assert _holds_every_pair(vl, closing, h)

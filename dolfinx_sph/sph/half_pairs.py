@@ -2,8 +2,8 @@
 
 :mod:`.equations` evaluates every pair from both of its particles (gather form), which
 keeps threads race-free but doubles the pair work. Here the list holds each pair once
-(``j > i``: :func:`upper_pairs`); the pair term is computed once and added to ``i`` and,
-with the opposite sign, to ``j``. The pair force is one product ``m_i m_j F_ij (...)``
+(``j > i``: :func:`.neighbours.upper_pairs`); the pair term is computed once and added to
+``i`` and, with the opposite sign, to ``j``. The pair force is one product ``m_i m_j F_ij (...)``
 added to one particle and subtracted from the other, so total momentum is conserved to
 round-off exactly as in the gather form.
 
@@ -24,49 +24,11 @@ import math
 
 import numba
 import numpy as np
-from numba import njit, prange
+from numba import prange
 
 from .._jit import VECTOR_LOOP, specialisation, stack_rows
 from .equations import _SUPPORT2, _matvec, _pair_terms, _stress_factor, _sym_matvec, _upper
 from .kernels import build_tag, kernel_norm, shape
-
-
-@njit(parallel=True, cache=True)
-def _count_upper(offsets, indices, n_query, counts):
-    for i in prange(n_query):
-        c = 0
-        for k in range(offsets[i], offsets[i + 1]):
-            if indices[k] > i:
-                c += 1
-        counts[i] = c
-
-
-@njit(parallel=True, cache=True)
-def _fill_upper(offsets, indices, n_query, half_offsets, half_indices):
-    for i in prange(n_query):
-        slot = half_offsets[i]
-        for k in range(offsets[i], offsets[i + 1]):
-            j = indices[k]
-            if j > i:
-                half_indices[slot] = j
-                slot += 1
-
-
-def upper_pairs(offsets, indices, n_query):
-    """The pairs (i, j > i) of a CSR list of the first n_query points over all points.
-
-    Ghost points (``j >= n_query``) are kept for every query: no query lists them.
-
-    Returns:
-        (offsets, indices) of the half list, the neighbours in their original order.
-    """
-    counts = np.empty(n_query, dtype=np.int64)
-    _count_upper(offsets, indices, n_query, counts)
-    half_offsets = np.zeros(n_query + 1, dtype=np.int64)
-    np.cumsum(counts, out=half_offsets[1:])
-    half_indices = np.empty(half_offsets[-1], dtype=indices.dtype)
-    _fill_upper(offsets, indices, n_query, half_offsets, half_indices)
-    return half_offsets, half_indices
 
 
 def chunk_bounds(offsets, n_chunks):
@@ -84,7 +46,8 @@ class PairRecord:
     positions skips the skin, the kernel and the viscosity.
 
     Args:
-        n_slots: length of the list's ``indices``.
+        n_slots: length of the list's ``indices`` (or more: a list filtered from a longer
+            one uses the first slots).
         n_query: number of query particles of the list.
         viscous: keep Pi_ij (the artificial viscosity is on).
     """

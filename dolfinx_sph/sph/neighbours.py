@@ -7,9 +7,13 @@ Pair criterion (symmetric, variable h): particles i and j are neighbours when
 i.e. the support of the kernel evaluated with the pair's mean smoothing length
 ``h_ij = (h_i + h_j) / 2`` (the equations use the same ``h_ij``, so every pair inside the
 support is found and no pair outside is kept). The Verlet list holds the pairs within
-that radius plus a skin; it stays valid while ``2 max|x - x_build| + SUPPORT max(h -
-h_build) <= skin`` (each particle moved less than skin/2 when h is constant) and is rebuilt
-otherwise.
+that radius plus a skin; it stays valid while no pair's distance changed by more than the
+skin less the support's growth, ``min(2 max|u|, diag(box of u)) + SUPPORT max(h -
+h_build) <= skin`` (u = x - x_build: each particle moved less than skin/2, or all moved
+alike: a translating body, or the two bodies of an impact, each half as far against the
+box's centre), and is rebuilt otherwise. The pair passes run over its pairs once each
+(:func:`upper_pairs`) filtered to a smaller skin of their own (:func:`pairs_within`,
+:class:`VerletList`).
 
 Cells have half the size of the largest search radius (``_SUBCELLS``), so a query scans
 5 rows of 5 cells (5 x 5 in 2-D, 25 rows in 3-D). Instead of a dense grid, particles are
@@ -31,7 +35,6 @@ import numpy as np
 from numba import njit, prange
 
 from .._jit import parallel_and_serial
-from .half_pairs import upper_pairs
 from .kernels import SUPPORT
 
 #: Largest number of cells along all axes together for which int64 cell keys are used.
@@ -552,48 +555,190 @@ def cell_sort_order(x, h, n_owned, *, skin=0.0):
     return np.concatenate([own, ghost]).astype(np.int64)
 
 
+@njit(parallel=True, cache=True)
+def _count_upper(offsets, indices, n_query, counts):
+    for i in prange(n_query):
+        c = 0
+        for k in range(offsets[i], offsets[i + 1]):
+            c += indices[k] > i
+        counts[i] = c
+
+
+@njit(parallel=True, cache=True)
+def _fill_upper(offsets, indices, n_query, half_offsets, half_indices):
+    for i in prange(n_query):
+        slot = half_offsets[i]
+        for k in range(offsets[i], offsets[i + 1]):
+            j = indices[k]
+            if j > i:
+                half_indices[slot] = j
+                slot += 1
+
+
+def upper_pairs(offsets, indices, n_query):
+    """The pairs (i, j > i) of a CSR list of the first n_query points over all points.
+
+    Ghost points (``j >= n_query``) are kept for every query: no query lists them.
+
+    Returns:
+        (offsets, indices) of the half list, the neighbours in their original order.
+    """
+    counts = np.empty(n_query, dtype=np.int64)
+    _count_upper(offsets, indices, n_query, counts)
+    half_offsets = np.zeros(n_query + 1, dtype=np.int64)
+    np.cumsum(counts, out=half_offsets[1:])
+    half_indices = np.empty(half_offsets[-1], dtype=indices.dtype)
+    _fill_upper(offsets, indices, n_query, half_offsets, half_indices)
+    return half_offsets, half_indices
+
+
+@njit(parallel=True, cache=True)
+def _within(offsets, indices, n_query, x, h, skin, kept_offsets, kept):
+    """Count (kept empty) or fill the entries of a CSR list within SUPPORT h_ij + skin.
+    Branch-free as the search (the tests' outcomes come in no order): every entry is
+    written, over the last kept one, and into the spare last slot of kept once the row
+    is full."""
+    dim = x.shape[1]
+    fill = kept.shape[0] > 0
+    spare = kept.shape[0] - 1
+    for i in prange(n_query):
+        q0, q1, q2 = _coordinates(x, i, dim)
+        hi = h[i]
+        slot = kept_offsets[i] if fill else 0  # (counting: entry i is i - 1's count)
+        stop = kept_offsets[i + 1] if fill else 0
+        for k in range(offsets[i], offsets[i + 1]):
+            j = indices[k]
+            reach = 0.5 * SUPPORT * (hi + h[j]) + skin
+            if fill:
+                kept[slot if slot < stop else spare] = j
+            slot += _distance2(dim, q0, q1, q2, x, j) < reach * reach
+        if not fill:
+            kept_offsets[i + 1] = slot
+
+
+def pairs_within(offsets, indices, n_query, x, h, *, skin):
+    """The entries of a CSR list of the first n_query points over all points of x that
+    lie within ``SUPPORT (h_i + h_j) / 2 + skin`` (a list filtered to a smaller skin).
+
+    Returns:
+        (offsets, indices) of the kept entries, in their original order.
+    """
+    kept_offsets = np.zeros(n_query + 1, dtype=np.int64)
+    none = np.zeros(0, dtype=indices.dtype)
+    _within(offsets, indices, n_query, x, h, float(skin), kept_offsets, none)
+    np.cumsum(kept_offsets, out=kept_offsets)  # counts (from 0) -> offsets
+    kept = np.empty(kept_offsets[-1] + 1, dtype=indices.dtype)  # and a spare slot
+    _within(offsets, indices, n_query, x, h, float(skin), kept_offsets, kept)
+    return kept_offsets, kept[:-1]
+
+
 @njit(cache=True)
-def _max_drift(x, x_ref, h, h_ref, n):
-    """Largest displacement and largest h increase since the build (serial: memory bound)."""
+def _drift_bound(x, x_ref, h, h_ref, n):
+    """A bound on how much any pair's distance changed since the reference positions,
+    and the largest h increase (serial: memory bound).
+
+    A pair's distance changes by at most |u_i - u_j|, u the displacements. Two bounds of
+    that hold for every pair: 2 max|u|, and the diagonal of the box around all u
+    (|u_i - u_j| <= 2 max|u - u_c| for any common u_c, here the box's centre). The second
+    ignores a common motion: a translating body, or the two halves of an impact (each
+    moving half as far against the box's centre); the smaller of the two is returned.
+    """
     dim = x.shape[1]
     dmax = 0.0
     gmax = 0.0
+    lo = np.full(dim, np.inf)
+    hi = np.full(dim, -np.inf)
     for i in range(n):
         d2 = 0.0
         for a in range(dim):
             d = x[i, a] - x_ref[i, a]
             d2 += d * d
+            lo[a] = min(lo[a], d)
+            hi[a] = max(hi[a], d)
         dmax = max(dmax, d2)
         gmax = max(gmax, h[i] - h_ref[i])
-    return math.sqrt(dmax), gmax
+    diagonal = 0.0  # (inf with no points; the first bound is then 0)
+    for a in range(dim):
+        diagonal += (hi[a] - lo[a]) ** 2
+    return min(2.0 * math.sqrt(dmax), math.sqrt(diagonal)), gmax
+
+
+#: The half list gets the skin that the particles' drift uses up in about this many steps
+#: (checks of :meth:`VerletList.action`: the solver's one a step, two with an evolving h).
+#: On the 3-D block of benchmarks/sph_step.py a filter costs 130 ns per particle (0.15 of
+#: a step) and the skin's pairs 113 f ns per particle-step (9.5 of 37.5 pairs at 12 ns
+#: each for the whole skin, f = 1), f the half skin over the skin; with K steps to drift
+#: across the whole skin the sum 113 f + 130 / (f K) is least at f K = sqrt(1.15 K): 10
+#: steps for the block's K = 88, within 3 % of it from 7 to 14. Where the half skin would
+#: be more than half the skin (the particles cross the whole skin in 16 steps or fewer:
+#: the rubber rings take 10) it is the whole skin: it would not be filtered before the
+#: full list's rebuild, which would only come sooner.
+STEPS_PER_FILTER = 8
+
+#: Smallest half skin, as a fraction of the skin: for particles (nearly) at rest.
+MIN_HALF_SKIN = 0.05
+
+#: Checks after a filter before a half skin much larger than the drift needs is cut
+#: down by an early filter (the drift per step is measured over them).
+PROBE_CHECKS = 3
+
+#: Actions of :meth:`VerletList.action`: rebuild the full list, or filter the half list
+#: again from it.
+BUILD = "build"
+FILTER = "filter"
 
 
 class VerletList:
-    """Verlet neighbour list with a skin, rebuilt only when particles moved too far.
+    """Verlet neighbour lists with a skin, rebuilt only when particles moved too far.
+
+    Two lists: the full gather-form list (pairs within the support plus the skin), and
+    the half list that the pair passes run over, with a skin of its own, filtered again
+    from the full list when the particles have used it up. The passes evaluate every pair
+    they are given (a skin pair at full cost, with F = 0: cheaper than a branch once the
+    pair loop is vectorised), so a small half skin spares them most of the skin's pairs
+    (a quarter of the pairs of the 3-D block with skin 0.3 h). The half skin follows the
+    particles' drift: what it uses up in :data:`STEPS_PER_FILTER` checks (at least
+    :data:`MIN_HALF_SKIN` of the skin; the whole skin until the drift is known, and where
+    that would be more than half of it). Each filter needs the pairs within the support
+    plus the new half skin, so the full list is rebuilt when it has less than that left.
 
     Args:
-        skin_factor: skin as a fraction of the largest smoothing length at a build.
+        skin_factor: skin of the full list as a fraction of the largest smoothing length
+            at a build.
+        steps_per_filter: steps (checks) a half skin should last; 0 keeps the whole skin
+            and never filters on its own.
 
     Attributes:
         offsets, indices: the gather-form CSR list of the owned particles over owned and
-            ghost particles (pairs within the kernel support plus the skin).
-        half_offsets, half_indices: the same pairs once each (``j > i``, ghosts kept), for
-            the scatter-form passes of :mod:`.half_pairs`.
-        n_builds: number of builds so far.
+            ghost particles (pairs within the kernel support plus :attr:`skin`).
+        upper_offsets, upper_indices: its pairs once each (``j > i``, ghosts kept).
+        half_offsets, half_indices: those within the support plus :attr:`half_skin`, for
+            the scatter-form passes of :mod:`.half_pairs` (the upper list itself while
+            the half skin is the whole skin).
+        n_builds, n_filters: builds of the full list and filters of the half list so far
+            (a build filters too).
     """
 
-    def __init__(self, *, skin_factor=0.3):
+    def __init__(self, *, skin_factor=0.3, steps_per_filter=STEPS_PER_FILTER):
         if skin_factor < 0.0:
             raise ValueError("VerletList: skin_factor must be >= 0 (e.g. 0.3)")
+        if steps_per_filter < 0:
+            raise ValueError("VerletList: steps_per_filter must be >= 0 (0: no filter of "
+                             f"the half list on its own), got {steps_per_filter}")
         self.skin_factor = float(skin_factor)
+        self.steps_per_filter = steps_per_filter
         self.skin = 0.0
+        self.half_skin = 0.0
         self.offsets = None
         self.indices = None
-        self.half_offsets = None
-        self.half_indices = None
+        self.upper_offsets = self.upper_indices = None
+        self.half_offsets = self.half_indices = None
         self.n_builds = 0
-        self._x_ref = None
-        self._h_ref = None
+        self.n_filters = 0
+        self._x_ref = self._h_ref = None  # at the build
+        self._x_half = self._h_half = None  # at the filter
+        self._checks = 0  # since the filter
+        self._drift_per_check = None  # m, over the last filter's checks
         self._n_query = -1
         self._n_total = -1
 
@@ -601,28 +746,80 @@ class VerletList:
         """Force a rebuild at the next :meth:`update` (e.g. after ghosts changed)."""
         self.offsets = None
 
-    def needs_rebuild(self, x, h, n_query):
-        """True when the list may miss a pair (or the particle counts changed)."""
+    def action(self, x, h, n_query):
+        """What keeps the lists holding every pair at x, h: None (they do), :data:`FILTER`
+        (the half list again from the full one: its skin is used up, or a much smaller
+        one would do) or :data:`BUILD` (the full list too; also when the particle counts
+        changed). Each call counts as a step of the drift rate.
+
+        While the half list holds every pair, so does the full one: at its filter the
+        full list had the half skin to spare, and since then no pair moved more than that.
+        """
         if self.offsets is None or n_query != self._n_query or x.shape[0] != self._n_total:
-            return True
-        dmax, gmax = _max_drift(x, self._x_ref, h, self._h_ref, x.shape[0])
-        return 2.0 * dmax + SUPPORT * gmax > self.skin
+            return BUILD
+        self._checks += 1
+        moved = _drift(x, self._x_half, h, self._h_half)
+        self._drift_per_check = moved / self._checks
+        wanted = self._wanted_half_skin()
+        if moved <= self.half_skin:
+            early = self._checks == PROBE_CHECKS and wanted < 0.5 * self.half_skin
+            return FILTER if early and self.drift(x, h) + wanted <= self.skin else None
+        return FILTER if self.drift(x, h) + wanted <= self.skin else BUILD
+
+    def _wanted_half_skin(self):
+        """The half skin for the drift rate measured (the whole skin while unknown)."""
+        if self._drift_per_check is None or self.steps_per_filter == 0:
+            return self.skin
+        lasting = self.steps_per_filter * self._drift_per_check
+        if lasting > 0.5 * self.skin:
+            return self.skin
+        return max(MIN_HALF_SKIN * self.skin, lasting)
+
+    def drift(self, x, h):
+        """How far the full list is into its skin (m): a bound on any pair's change of
+        distance since the build (:func:`_drift_bound`) plus the support's growth with h.
+        The list holds every pair while this is at most :attr:`skin`."""
+        return _drift(x, self._x_ref, h, self._h_ref)
 
     def build(self, x, h, n_query):
-        """Build the list of the first n_query points over all points of x."""
+        """Build the lists of the first n_query points over all points of x."""
         self.skin = self.skin_factor * float(h.max()) if h.shape[0] else 0.0
         self.offsets, self.indices = neighbour_pairs(x, h, n_query=n_query, skin=self.skin)
-        self.half_offsets, self.half_indices = upper_pairs(self.offsets, self.indices,
-                                                           n_query)
+        self.upper_offsets, self.upper_indices = upper_pairs(self.offsets, self.indices,
+                                                             n_query)
         self._x_ref = x.copy()
         self._h_ref = h.copy()
         self._n_query = n_query
         self._n_total = x.shape[0]
         self.n_builds += 1
+        self.filter_half(x, h)
+
+    def filter_half(self, x, h):
+        """The half list again from the full one at x, h, with the half skin that the
+        drift rate asks for (:meth:`action` says when)."""
+        self.half_skin = self._wanted_half_skin()
+        if self.half_skin < self.skin:
+            self.half_offsets, self.half_indices = pairs_within(
+                self.upper_offsets, self.upper_indices, self._n_query, x, h,
+                skin=self.half_skin)
+        else:
+            self.half_offsets, self.half_indices = self.upper_offsets, self.upper_indices
+        self._x_half = x.copy()
+        self._h_half = h.copy()
+        self._checks = 0
+        self.n_filters += 1
 
     def update(self, x, h, n_query):
-        """Rebuild if needed; returns True when the list was rebuilt."""
-        if self.needs_rebuild(x, h, n_query):
+        """Rebuild or filter if needed; returns True when the full list was rebuilt."""
+        action = self.action(x, h, n_query)
+        if action == BUILD:
             self.build(x, h, n_query)
-            return True
-        return False
+        elif action == FILTER:
+            self.filter_half(x, h)
+        return action == BUILD
+
+
+def _drift(x, x_ref, h, h_ref):
+    """:func:`_drift_bound` against a reference, with the support's growth (m)."""
+    moved, grown = _drift_bound(x, x_ref, h, h_ref, x.shape[0])
+    return moved + SUPPORT * grown

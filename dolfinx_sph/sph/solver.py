@@ -31,7 +31,7 @@ from . import half_pairs
 from .equations import (artificial_stress, consistency_scale, density_sum, force_pass,
                         material_pass, stress_over_rho2, summation_density)
 from .kernels import SUPPORT, kernel_code, shape
-from .neighbours import (VerletList, cell_sort_order, cross_pairs, neighbour_pairs,
+from .neighbours import (FILTER, VerletList, cell_sort_order, cross_pairs, neighbour_pairs,
                          restrict_columns, transpose_csr)
 from .particles import FLAG_FIXED
 from .symmetry import Images, check_planes
@@ -518,8 +518,15 @@ class SPHSolver:
         self.neighbours.invalidate()
         self._old_valid = False
 
+    def rebuild_neighbours(self):
+        """Rebuild the neighbour list now, the particles reordered by cell as at any
+        rebuild (between steps; a benchmark times it)."""
+        self.invalidate_neighbours()
+        self._update_neighbours(True)
+
     def _update_neighbours(self, check_drift):
-        """Rebuild the list if needed (the drift check only after particles moved)."""
+        """Rebuild the lists, or filter the half list, if needed (the drift check only
+        after particles moved)."""
         ps = self.ps
         if ps.n != self._P.shape[0] or ps.n_owned != self.acc.shape[0]:
             self._resize(ps.n)
@@ -527,9 +534,14 @@ class SPHSolver:
         if nb.offsets is not None and nb.indices is not None and not check_drift \
                 and nb._n_total == ps.n and nb._n_query == ps.n_owned:
             return
-        if not nb.needs_rebuild(ps.x, ps.h, ps.n_owned):
+        action = nb.action(ps.x, ps.h, ps.n_owned)
+        if action is None:
             return
         t0 = time.perf_counter()
+        if action == FILTER:
+            nb.filter_half(ps.x, ps.h)
+            self.timings["search"] += time.perf_counter() - t0
+            return
         if self.reorder:
             order = cell_sort_order(ps.x, ps.h, ps.n_owned,
                                     skin=self.neighbours.skin_factor * float(ps.h.max()))
@@ -568,7 +580,9 @@ class SPHSolver:
         self.source_resultant = None
         if sources_only:
             return self._redo_source_forces(sources)
-        self._update_neighbours(False)
+        # update_material checked the lists before it evolved h (and an MPI layer refreshes
+        # the ghosts' h after it): a grown h needs the check again
+        self._update_neighbours(self.evolve_h)
         ps = self.ps
         dim = ps.dim
         t0 = time.perf_counter()
@@ -577,9 +591,10 @@ class SPHSolver:
         inv_wdp = self._inv_wdp()
         nb = self.neighbours
         viscous = self.alpha > 0.0 or self.beta > 0.0
-        if self._pairs is None or not self._pairs.fits(nb.half_indices.shape[0], ps.n_owned,
-                                                       viscous):
-            self._pairs = half_pairs.PairRecord(nb.half_indices.shape[0], ps.n_owned, viscous)
+        # sized to the unfiltered half list: it serves each filter of it until a rebuild
+        slots = nb.upper_indices.shape[0]
+        if self._pairs is None or not self._pairs.fits(slots, ps.n_owned, viscous):
+            self._pairs = half_pairs.PairRecord(slots, ps.n_owned, viscous)
         half_pairs.force_pass(
             self.kernel, dim, ps.n_owned, nb.half_offsets, nb.half_indices,
             ps.x, ps.v, ps.m, ps.rho, ps.h, ps.c, self._P, self._R, ps.e, ps.p,
