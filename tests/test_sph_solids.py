@@ -45,6 +45,26 @@ def test_two_body_collision_conserves_momentum_and_energy():
     assert v[0] < 0.0 < v[1]
 
 
+def test_rebuilding_the_lists_between_steps_changes_only_round_off():
+    """Rebuilds (the particles reordered by cell) between the steps of a collision leave
+    the motion as it is, to round-off: the lists hold the same pairs within the support
+    whenever they are built, and the skin's pairs add nothing."""
+    plain = two_blocks_2d(n=10).solver()
+    rebuilt = two_blocks_2d(n=10).solver()
+    dt = plain.stable_dt()
+    builds = rebuilt.neighbours.n_builds
+    for k in range(60):
+        plain.step(dt)
+        rebuilt.step(dt)
+        if k % 7 == 3:
+            rebuilt.rebuild_neighbours()
+    assert rebuilt.neighbours.n_builds >= builds + 8
+    order = [np.argsort(s.ps.gid[: s.ps.n_owned]) for s in (plain, rebuilt)]
+    for name in ("x", "v", "rho", "e", "S"):
+        a, b = (getattr(s.ps, name)[: s.ps.n_owned][o] for s, o in zip((plain, rebuilt), order))
+        assert np.abs(a - b).max() <= 1e-12 * np.abs(a).max(), name
+
+
 def test_time_step_is_the_smaller_bound_and_nan_states_are_refused():
     """stable_dt = min(cfl h / (c_L + |v|), 0.25 sqrt(h / |a|)) with c_L the longitudinal
     speed sqrt(c^2 + 4G/(3 rho)), over the owned particles, against a numpy evaluation
