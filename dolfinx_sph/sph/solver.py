@@ -519,7 +519,7 @@ class SPHSolver:
         self._old_valid = False
 
     def rebuild_neighbours(self):
-        """Rebuild the neighbour list now, the particles reordered by cell as at any
+        """Rebuild the neighbour lists now, the particles reordered by cell as at any
         rebuild (between steps; a benchmark times it)."""
         self.invalidate_neighbours()
         self._update_neighbours(True)
@@ -540,20 +540,19 @@ class SPHSolver:
         t0 = time.perf_counter()
         if action == FILTER:
             nb.filter_half(ps.x, ps.h)
-            self.timings["search"] += time.perf_counter() - t0
-            return
-        if self.reorder:
-            order = cell_sort_order(ps.x, ps.h, ps.n_owned,
-                                    skin=self.neighbours.skin_factor * float(ps.h.max()))
-            ps.permute(order)
-            own = order[: ps.n_owned]
-            self.acc = np.ascontiguousarray(self.acc[own])
-            self._work = np.ascontiguousarray(self._work[own])
-            self._work_dev = np.ascontiguousarray(self._work_dev[own])
-            self._L = np.ascontiguousarray(self._L[own])
-            self._drho = np.ascontiguousarray(self._drho[own])
-            self.last_permutation = order
-        self.neighbours.build(ps.x, ps.h, ps.n_owned)
+        else:
+            if self.reorder:
+                order = cell_sort_order(ps.x, ps.h, ps.n_owned,
+                                        skin=nb.skin_factor * float(ps.h.max()))
+                ps.permute(order)
+                own = order[: ps.n_owned]
+                self.acc = np.ascontiguousarray(self.acc[own])
+                self._work = np.ascontiguousarray(self._work[own])
+                self._work_dev = np.ascontiguousarray(self._work_dev[own])
+                self._L = np.ascontiguousarray(self._L[own])
+                self._drho = np.ascontiguousarray(self._drho[own])
+                self.last_permutation = order
+            nb.build(ps.x, ps.h, ps.n_owned)
         self.timings["search"] += time.perf_counter() - t0
 
     # --- the three stages -----------------------------------------------------------
