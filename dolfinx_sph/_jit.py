@@ -10,9 +10,11 @@ had cached them in separate processes, and divided by zero. Each build is theref
 after its constants, and so is each of the two builds of a function with and without
 threads, whose cache files would otherwise be one (numba issue 6845).
 
-It also holds the pieces that let LLVM vectorise a pair loop (:func:`stack_rows`).
+It also holds the pieces that let LLVM vectorise a pair loop (:func:`stack_rows`) and the
+size below which a memory-bound loop runs on one thread (:func:`runs_serial`).
 """
 
+import functools
 import types
 
 from numba import carray, njit
@@ -26,6 +28,14 @@ from numba.extending import intrinsic
 VECTOR_LOOP = dict(fastmath={"reassoc", "contract", "nsz"}, error_model="numpy")
 
 
+def _fixed_uuid(dispatcher, name):
+    """Give ``dispatcher`` (or an intrinsic) the uuid ``name``, the same in every process:
+    numba pickles it with its uuid into the cache key of a closure that holds it."""
+    if hasattr(dispatcher, "_set_uuid"):
+        dispatcher._set_uuid(name)
+    return dispatcher
+
+
 @intrinsic
 def _stack_doubles(typingctx, size):
     """A pointer to ``size`` (a literal) float64 on the stack of the calling function."""
@@ -37,6 +47,9 @@ def _stack_doubles(typingctx, size):
         return cgutils.alloca_once(builder, context.get_value_type(nbtypes.float64),
                                    size=count)
     return nbtypes.CPointer(nbtypes.float64)(size), codegen
+
+
+_fixed_uuid(_stack_doubles, f"{__name__}._stack_doubles")
 
 
 def specialisation(tag, **options):
@@ -54,11 +67,23 @@ def specialisation(tag, **options):
     """
     def build(fn):
         fn.__qualname__ = f"{fn.__qualname__}_{tag}"
-        dispatcher = njit(cache=True, **options)(fn)
-        if hasattr(dispatcher, "_set_uuid"):
-            dispatcher._set_uuid(f"{fn.__module__}.{fn.__qualname__}")
-        return dispatcher
+        return _fixed_uuid(njit(cache=True, **options)(fn), f"{fn.__module__}.{fn.__qualname__}")
     return build
+
+
+#: Below this many values (points x components) a memory-bound loop over points runs on
+#: one thread. Waking numba's sleeping threads for a parallel region (``_threads``) costs
+#: 50-100 us on the 2-core VM of docs/sph.md, the time such a loop takes for about 1e5
+#: values there: the kick-drift of the 2-D rings' 17 600 particles took 116 us on two
+#: threads and 54-59 us on one, of 60 000 3-D particles 293-299 against 269-272 us, of
+#: 200 000 3-D particles 844-872 against 1024-1352 us.
+SERIAL_VALUES = 150_000
+
+
+def runs_serial(n_points, width):
+    """True when a memory-bound loop over n_points points of width values each is faster
+    on one thread (:data:`SERIAL_VALUES`)."""
+    return n_points * width < SERIAL_VALUES
 
 
 def parallel_and_serial(func):
@@ -74,6 +99,7 @@ def parallel_and_serial(func):
     return njit(parallel=True, cache=True)(func), specialisation("serial")(serial)
 
 
+@functools.lru_cache(maxsize=None)
 def stack_rows(rows, columns):
     """An njit function returning a (rows, columns) float64 array on its caller's stack.
 
@@ -84,6 +110,11 @@ def stack_rows(rows, columns):
     as long as the calling function's frame (one per thread of a parallel loop); its
     entries start undefined.
 
+    One dispatcher per shape, with a fixed uuid: a caller's cache key pickles it (numba
+    keys a closure on its cells), and with a uuid drawn per process (its own, and the
+    intrinsic's that it calls) each process missed the cache and compiled the half
+    passes again, 5 s each.
+
     Args:
         rows, columns: the array's shape (compile-time constants of the caller).
     """
@@ -92,4 +123,4 @@ def stack_rows(rows, columns):
     @njit(inline="always")
     def scratch():
         return carray(_stack_doubles(size), (rows, columns))
-    return scratch
+    return _fixed_uuid(scratch, f"{__name__}.stack_rows_{rows}x{columns}")

@@ -96,15 +96,47 @@ def test_half_passes_equal_the_gather_passes(dim, terms, threads):
         numba.set_num_threads(before)
 
 
-def _compare(dim, options, full_L):
+#: Chunks of a many-core machine's threads: on the small cloud a chunk's pairs reach
+#: several chunks past its own.
+MANY_CHUNKS = 37
+
+
+@pytest.mark.parametrize("dim", [1, 2, 3])
+def test_half_passes_over_many_chunks_equal_the_gather_passes(dim):
+    _compare(dim, *TERMS["every term"], n_chunks=MANY_CHUNKS)
+
+
+def test_chunk_layout_rows_hold_every_row_a_chunk_reaches():
+    (x, *_), nq, off, ind = _listed_cloud(2)
+    hoff, hind = upper_pairs(off, ind, nq)
+    layout = half_pairs.ChunkLayout(hoff, hind, nq, MANY_CHUNKS)
+    b, tops, base, lowest = layout.bounds, layout.tops, layout.base, layout.lowest
+    rows = np.repeat(np.arange(nq), np.diff(hoff))
+    chunk = np.searchsorted(b, rows, side="right") - 1
+    owned = hind < nq
+    # every pair's owned neighbour lies in its chunk's rows, below its top
+    assert np.all(hind[owned] < tops[chunk[owned]])
+    assert np.all(tops >= b[1:]) and np.all(tops <= nq)
+    assert np.array_equal(np.diff(base), tops - b[:-1] + 1)
+    # lowest: every chunk reaching a chunk's first particle is counted
+    for k in range(MANY_CHUNKS):
+        reaching = [t for t in range(k + 1) if tops[t] > b[k]]
+        assert not reaching or lowest[k] <= min(reaching)
+    # the rows: each chunk's particles and at most one reach of the list past them (not
+    # every particle per chunk, as a buffer per thread would hold)
+    reach = int((hind[owned] - rows[owned]).max())
+    assert base[-1] <= nq + MANY_CHUNKS * (reach + 1) < MANY_CHUNKS * x.shape[0] / 4
+
+
+def _compare(dim, options, full_L, *, n_chunks=None):
     (x, v, vo, m, rho, h, c, e, p, P, R), nq, off, ind = _listed_cloud(dim)
-    n = x.shape[0]
     hoff, hind = upper_pairs(off, ind, nq)
     alpha, beta, use_R, n_exp, inv_wdp = options[:5]
     gather = [np.zeros((nq, dim)), np.zeros(nq), np.zeros((nq, dim))]
     equations.force_pass(0, dim, nq, off, ind, x, vo, m, rho, h, c, P, R, e, p,
                          x, vo, m, rho, h, c, P, R, e, p, *options, *gather, False, False)
-    buffers = half_pairs.ScatterBuffers.for_pass(None, n, dim, True, True, True)
+    buffers = half_pairs.ScatterBuffers.for_pass(None, hoff, hind, nq, dim, True, True, True,
+                                                 n_chunks=n_chunks)
     record = half_pairs.PairRecord(hind.shape[0], nq, alpha > 0.0 or beta > 0.0)
     scatter = [np.zeros((nq, dim)), np.zeros(nq), np.zeros((nq, dim))]
     half_pairs.force_pass(0, dim, nq, hoff, hind, x, vo, m, rho, h, c, P, R, e, p, *options,

@@ -8,12 +8,14 @@ added to one particle and subtracted from the other, so total momentum is conser
 round-off exactly as in the gather form.
 
 Threads: the query particles are cut into one contiguous chunk per thread with about
-equal pair counts (:func:`chunk_bounds`); each chunk scatters into its own rows of a
-buffer ``(chunks, particles, ...)``, and a last parallel loop sums the chunks per
-particle. No two threads write the same entry, and the result depends on the number of
-chunks only through the order of a few round-off sums. Rows of ghost particles receive
-their owned neighbours' contributions and are dropped: the ghost's owner evaluates the
-same pair.
+equal pair counts (:func:`chunk_bounds`); each chunk scatters into rows of its own, and a
+last parallel loop sums the chunks per particle. No two threads write the same entry, and
+the result depends on the number of chunks only through the order of a few round-off
+sums. A chunk's rows are only those its pairs reach (:class:`ChunkLayout`): its own
+particles and the owned neighbours after them (``j > i``), about one cell layer on, and
+one row that takes every ghost's contribution. Those are dropped: the ghost's owner
+evaluates the same pair. The buffers and the work of zeroing and summing them so grow
+with the particles, not with particles times threads.
 
 The equations are those of :mod:`.equations` (same arguments, same meaning); the passes
 here serve only a list of a particle set over itself.
@@ -82,35 +84,105 @@ def rate_columns(dim):
     return work_at, work_at + dim * (dim + 1) // 2
 
 
-class ScatterBuffers:
-    """Per-chunk scatter rows of the half passes, kept between steps.
+@numba.njit(parallel=True, cache=True)
+def _reach(offsets, indices, bounds, n_query, tops):
+    """tops[t]: one past the last owned particle that chunk t's pairs or rows reach."""
+    for t in prange(bounds.shape[0] - 1):
+        top = bounds[t + 1]
+        for k in range(offsets[bounds[t]], offsets[bounds[t + 1]]):
+            j = indices[k]
+            top = max(top, j + 1 if j < n_query else 0)
+        tops[t] = top
+
+
+@numba.njit(inline="always")
+def _chunk_sum(buf, col, i, k, bounds, tops, base, lowest):
+    """Column col of particle i's rows summed over the chunks that reach chunk k, i's own
+    (:class:`ChunkLayout`)."""
+    s = 0.0
+    for t in range(lowest[k], k + 1):
+        if i < tops[t]:
+            s += buf[base[t] + i - bounds[t], col]
+    return s
+
+
+class ChunkLayout:
+    """Where each chunk of a half list scatters: rows ``bounds[t]`` to ``tops[t]`` of the
+    particles (``tops[t]``: one past the last owned particle its pairs reach) and one row
+    for all ghosts, stored from row ``base[t]`` of a buffer of ``base[-1]`` rows.
+
+    A particle j of chunk t is row ``base[t] + min(j, tops[t]) - bounds[t]`` (ghosts,
+    ``j >= n_query >= tops[t]``, land in the chunk's last row). The rows of chunk c's
+    particles are summed over chunks ``lowest[c]`` to c, those that reach them.
 
     Args:
-        n_chunks: number of chunks (threads).
-        n_total: particles, owned and ghost.
+        offsets, indices: the half list (:func:`.neighbours.upper_pairs`).
+        n_query: its query (owned) particles.
+        n_chunks: chunks (threads).
+    """
+
+    def __init__(self, offsets, indices, n_query, n_chunks):
+        self.indices = indices  # the list it was made for (held: its identity is the key)
+        self.bounds = chunk_bounds(offsets, n_chunks)
+        self.tops = np.empty(n_chunks, dtype=np.int64)
+        _reach(offsets, indices, self.bounds, n_query, self.tops)
+        self.base = np.zeros(n_chunks + 1, dtype=np.int64)
+        np.cumsum(self.tops - self.bounds[:-1] + 1, out=self.base[1:])
+        # tops is no running maximum (a chunk of few pairs can reach less far than one
+        # before it): the lowest chunk reaching each chunk's first particle, by search
+        reach = np.maximum.accumulate(self.tops)
+        self.lowest = np.minimum(np.searchsorted(reach, self.bounds[:-1], side="right"),
+                                 np.arange(n_chunks)).astype(np.int64)
+
+    def fits(self, indices, n_chunks):
+        return self.indices is indices and self.tops.shape[0] == n_chunks
+
+
+class ScatterBuffers:
+    """Per-chunk scatter rows of the half passes (:class:`ChunkLayout`), kept between
+    steps; the arrays grow when a layout needs more rows and never shrink.
+
+    Args:
         dim: dimension.
         conduction, xsph, strength: allocate the rows of the conductivity and XSPH sums
             and of the velocity gradient.
     """
 
-    def __init__(self, n_chunks, n_total, dim, conduction, xsph, strength):
-        self.key = (n_chunks, n_total, dim, conduction, xsph, strength)
-        self.force = np.empty((n_chunks, n_total, dim))
-        self.heat = np.empty((n_chunks, n_total if conduction else 0))
-        self.xsph = np.empty((n_chunks, n_total if xsph else 0, dim))
+    def __init__(self, dim, conduction, xsph, strength):
+        self.key = (dim, conduction, xsph, strength)
+        self.layout = None
+        self.force = np.empty((0, dim))
+        self.heat = np.empty((0, 1))
+        self.xsph = np.empty((0, dim))
         # the material pass's sums of a particle in one row (:func:`rate_columns`): a
         # pair's updates of its neighbour's sums then touch two or three cache lines, not
         # four to five in three arrays
         grad_at = rate_columns(dim)[1]
-        self.rates = np.empty((n_chunks, n_total, grad_at + (dim * dim if strength else 0)))
+        self.rates = np.empty((0, grad_at + (dim * dim if strength else 0)))
 
     @staticmethod
-    def for_pass(buffers, n_total, dim, conduction, xsph, strength):
-        """``buffers`` if they fit the current thread count and particles, else new ones."""
-        key = (numba.get_num_threads(), n_total, dim, conduction, xsph, strength)
-        if buffers is not None and buffers.key == key:
-            return buffers
-        return ScatterBuffers(*key)
+    def for_pass(buffers, offsets, indices, n_query, dim, conduction, xsph, strength, *,
+                 n_chunks=None):
+        """``buffers`` (new ones if None or of other terms) laid out for the half list
+        (offsets, indices) over n_query particles in n_chunks chunks (default: one per
+        thread)."""
+        if buffers is None or buffers.key != (dim, conduction, xsph, strength):
+            buffers = ScatterBuffers(dim, conduction, xsph, strength)
+        n_chunks = numba.get_num_threads() if n_chunks is None else int(n_chunks)
+        if buffers.layout is None or not buffers.layout.fits(indices, n_chunks):
+            buffers.layout = ChunkLayout(offsets, indices, n_query, n_chunks)
+            rows = int(buffers.layout.base[-1])
+            if rows > buffers.force.shape[0]:
+                buffers.force = np.empty((rows, dim))
+                buffers.heat = np.empty((rows if conduction else 0, 1))
+                buffers.xsph = np.empty((rows if xsph else 0, dim))
+                buffers.rates = np.empty((rows, buffers.rates.shape[1]))
+        return buffers
+
+    def arrays(self):
+        """(bounds, tops, base, lowest) of the layout."""
+        layout = self.layout
+        return layout.bounds, layout.tops, layout.base, layout.lowest
 
 
 #: Pairs per block of the pair loops: a block's per-pair results wait in a stack array
@@ -154,23 +226,24 @@ def force_kernel(kind, dim, viscous, stress_exponent, conduction, xsph):
 
     @specialisation(_flag_tag(kind, dim, stress_exponent, viscous=viscous,
                               conduction=conduction, xsph=xsph), parallel=True, **VECTOR_LOOP)
-    def force_pass(nq, offsets, indices, bounds, x, v, m, rho, h, c, P, R, e, p,
-                   alpha, beta, inv_wdp, xsph_eps, alpha_u,
+    def force_pass(nq, offsets, indices, bounds, tops, base, lowest, x, v, m, rho, h, c, P,
+                   R, e, p, alpha, beta, inv_wdp, xsph_eps, alpha_u,
                    acc, de, xsph_out, f_buf, de_buf, xs_buf,
                    pair_j, pair_F, pair_Pi, pair_count):
         norm = kernel_norm(kind, dim)
         n_chunks = bounds.shape[0] - 1
-        n_total = x.shape[0]
         for t in prange(n_chunks):
             rows = pair_rows()
-            for i in range(n_total):
+            for r in range(base[t], base[t + 1]):
                 for a in range(dim):
-                    f_buf[t, i, a] = 0.0
+                    f_buf[r, a] = 0.0
                 if conduction:
-                    de_buf[t, i] = 0.0
+                    de_buf[r, 0] = 0.0
                 if xsph:
                     for a in range(dim):
-                        xs_buf[t, i, a] = 0.0
+                        xs_buf[r, a] = 0.0
+            top = tops[t]
+            row0 = base[t] - bounds[t]  # particle j's row: row0 + min(j, top)
             for i in range(bounds[t], bounds[t + 1]):
                 mi = m[i]
                 xi0 = x[i, 0]
@@ -258,14 +331,15 @@ def force_kernel(kind, dim, viscous, stress_exponent, conduction, xsph):
                                 rows[at_xsph + 2, col] = mi * w * vd2
                     for kq in range(n):
                         col = np.uint64(kq)
-                        j = np.uint64(indices[np.uint64(start + kq)])
+                        j = indices[np.uint64(start + kq)]
+                        r = np.uint64(row0 + min(j, top))  # (unsigned: no wraparound test)
                         for a in range(dim):
-                            f_buf[t, j, a] -= rows[a, col]
+                            f_buf[r, a] -= rows[a, col]
                         if conduction:
-                            de_buf[t, j] -= rows[at_heat, col]
+                            de_buf[r, 0] -= rows[at_heat, col]
                         if xsph:
                             for a in range(dim):
-                                xs_buf[t, j, a] += rows[at_xsph + a, col]
+                                xs_buf[r, a] += rows[at_xsph + a, col]
                         # written at every pair, kept (found moves on) inside the support
                         F = rows[at_F, col]
                         pair_j[found] = j
@@ -274,37 +348,32 @@ def force_kernel(kind, dim, viscous, stress_exponent, conduction, xsph):
                             pair_Pi[found] = rows[at_F + 1, col]
                         found += 1 if F != 0.0 else 0
                 pair_count[i] = found - offsets[i]
-                f_buf[t, i, 0] += f0
+                own = row0 + i
+                f_buf[own, 0] += f0
                 if dim >= 2:
-                    f_buf[t, i, 1] += f1
+                    f_buf[own, 1] += f1
                 if dim == 3:
-                    f_buf[t, i, 2] += f2
+                    f_buf[own, 2] += f2
                 if conduction:
-                    de_buf[t, i] += heat
+                    de_buf[own, 0] += heat
                 if xsph:
-                    xs_buf[t, i, 0] += s0
+                    xs_buf[own, 0] += s0
                     if dim >= 2:
-                        xs_buf[t, i, 1] += s1
+                        xs_buf[own, 1] += s1
                     if dim == 3:
-                        xs_buf[t, i, 2] += s2
-        for i in prange(nq):
-            inv_m = 1.0 / m[i]
-            for a in range(dim):
-                s = 0.0
-                for t in range(n_chunks):
-                    s += f_buf[t, i, a]
-                acc[i, a] = s * inv_m
-            if conduction:
-                s = 0.0
-                for t in range(n_chunks):
-                    s += de_buf[t, i]
-                de[i] = s
-            if xsph:
+                        xs_buf[own, 2] += s2
+        # each particle's rows of the chunks that reach it (ChunkLayout)
+        for k in prange(n_chunks):
+            for i in range(bounds[k], bounds[k + 1]):
+                inv_m = 1.0 / m[i]
                 for a in range(dim):
-                    s = 0.0
-                    for t in range(n_chunks):
-                        s += xs_buf[t, i, a]
-                    xsph_out[i, a] = xsph_eps * s
+                    acc[i, a] = inv_m * _chunk_sum(f_buf, a, i, k, bounds, tops, base, lowest)
+                if conduction:
+                    de[i] = _chunk_sum(de_buf, 0, i, k, bounds, tops, base, lowest)
+                if xsph:
+                    for a in range(dim):
+                        xsph_out[i, a] = xsph_eps * _chunk_sum(xs_buf, a, i, k, bounds, tops,
+                                                               base, lowest)
 
     return force_pass
 
@@ -334,21 +403,23 @@ def material_kernel(kind, dim, do_work, full_L, viscous_work, stress_exponent, v
     n_sym = dim * (dim + 1) // 2
     width = grad_at + (dim * dim if full_L else 0)
     pair_rows = stack_rows(width, BLOCK)
+    sum_row = stack_rows(width, 1)  # a particle's sums over the chunks
 
     @specialisation(_flag_tag(kind, dim, stress_exponent, work=do_work, L=full_L,
                               viscous=viscous_work, volume=volume_rate, recorded=recorded),
                     parallel=True, **VECTOR_LOOP)
-    def material_pass(nq, offsets, indices, bounds, x, v, vo, m, rho, vol, h, c, P, R, p,
-                      alpha, beta, inv_wdp, work, work_dev, L, drho, rates,
+    def material_pass(nq, offsets, indices, bounds, tops, base, lowest, x, v, vo, m, rho, vol,
+                      h, c, P, R, p, alpha, beta, inv_wdp, work, work_dev, L, drho, rates,
                       pair_j, pair_F, pair_Pi, pair_count):
         norm = kernel_norm(kind, dim)
         n_chunks = bounds.shape[0] - 1
-        n_total = x.shape[0]
         for t in prange(n_chunks):
             rows = pair_rows()
-            for i in range(n_total):
+            for r in range(base[t], base[t + 1]):
                 for a in range(width):
-                    rates[t, i, a] = 0.0
+                    rates[r, a] = 0.0
+            top = tops[t]
+            row0 = base[t] - bounds[t]  # particle j's row: row0 + min(j, top)
             for i in range(bounds[t], bounds[t + 1]):
                 mi = m[i]
                 rhoi = rho[i]
@@ -495,95 +566,90 @@ def material_kernel(kind, dim, do_work, full_L, viscous_work, stress_exponent, v
                     for kq in range(n):
                         col = np.uint64(kq)
                         ku = np.uint64(start + kq)
-                        j = np.uint64(pair_j[ku] if recorded else indices[ku])
+                        r = np.uint64(row0 + min(pair_j[ku] if recorded else indices[ku], top))
                         # column by column: a loop over the columns took a third longer
                         # (LLVM vectorised it across the stack rows' stride)
-                        rates[t, j, 0] += rows[0, col]
-                        rates[t, j, 1] += rows[1, col]
-                        rates[t, j, work_at] += rows[work_at, col]
+                        rates[r, 0] += rows[0, col]
+                        rates[r, 1] += rows[1, col]
+                        rates[r, work_at] += rows[work_at, col]
                         if dim >= 2:
-                            rates[t, j, work_at + 1] += rows[work_at + 1, col]
-                            rates[t, j, work_at + 2] += rows[work_at + 2, col]
+                            rates[r, work_at + 1] += rows[work_at + 1, col]
+                            rates[r, work_at + 2] += rows[work_at + 2, col]
                         if dim == 3:
-                            rates[t, j, work_at + 3] += rows[work_at + 3, col]
-                            rates[t, j, work_at + 4] += rows[work_at + 4, col]
-                            rates[t, j, work_at + 5] += rows[work_at + 5, col]
+                            rates[r, work_at + 3] += rows[work_at + 3, col]
+                            rates[r, work_at + 4] += rows[work_at + 4, col]
+                            rates[r, work_at + 5] += rows[work_at + 5, col]
                         if full_L:
-                            rates[t, j, grad_at] += rows[grad_at, col]
+                            rates[r, grad_at] += rows[grad_at, col]
                             if dim >= 2:
-                                rates[t, j, grad_at + 1] += rows[grad_at + 1, col]
-                                rates[t, j, grad_at + 2] += rows[grad_at + 2, col]
-                                rates[t, j, grad_at + 3] += rows[grad_at + 3, col]
+                                rates[r, grad_at + 1] += rows[grad_at + 1, col]
+                                rates[r, grad_at + 2] += rows[grad_at + 2, col]
+                                rates[r, grad_at + 3] += rows[grad_at + 3, col]
                             if dim == 3:
-                                rates[t, j, grad_at + 4] += rows[grad_at + 4, col]
-                                rates[t, j, grad_at + 5] += rows[grad_at + 5, col]
-                                rates[t, j, grad_at + 6] += rows[grad_at + 6, col]
-                                rates[t, j, grad_at + 7] += rows[grad_at + 7, col]
-                                rates[t, j, grad_at + 8] += rows[grad_at + 8, col]
-                rates[t, i, 0] += dr
-                rates[t, i, 1] += wk
+                                rates[r, grad_at + 4] += rows[grad_at + 4, col]
+                                rates[r, grad_at + 5] += rows[grad_at + 5, col]
+                                rates[r, grad_at + 6] += rows[grad_at + 6, col]
+                                rates[r, grad_at + 7] += rows[grad_at + 7, col]
+                                rates[r, grad_at + 8] += rows[grad_at + 8, col]
+                own = row0 + i
+                rates[own, 0] += dr
+                rates[own, 1] += wk
                 if do_work:
-                    rates[t, i, work_at] += m00
+                    rates[own, work_at] += m00
                     if dim >= 2:
-                        rates[t, i, work_at + 1] += m11
-                        rates[t, i, work_at + (2 if dim == 2 else 3)] += m01
+                        rates[own, work_at + 1] += m11
+                        rates[own, work_at + (2 if dim == 2 else 3)] += m01
                     if dim == 3:
-                        rates[t, i, work_at + 2] += m22
-                        rates[t, i, work_at + 4] += m02
-                        rates[t, i, work_at + 5] += m12
+                        rates[own, work_at + 2] += m22
+                        rates[own, work_at + 4] += m02
+                        rates[own, work_at + 5] += m12
                 if full_L:
-                    rates[t, i, grad_at] += g00
+                    rates[own, grad_at] += g00
                     if dim >= 2:
-                        rates[t, i, grad_at + 1] += g01
-                        rates[t, i, grad_at + dim] += g10
-                        rates[t, i, grad_at + dim + 1] += g11
+                        rates[own, grad_at + 1] += g01
+                        rates[own, grad_at + dim] += g10
+                        rates[own, grad_at + dim + 1] += g11
                     if dim == 3:
-                        rates[t, i, grad_at + 2] += g02
-                        rates[t, i, grad_at + dim + 2] += g12
-                        rates[t, i, grad_at + 2 * dim] += g20
-                        rates[t, i, grad_at + 2 * dim + 1] += g21
-                        rates[t, i, grad_at + 2 * dim + 2] += g22
-        for i in prange(nq):
-            dr = 0.0
-            wk = 0.0
-            for t in range(n_chunks):
-                dr += rates[t, i, 0]
-                wk += rates[t, i, 1]
-            drho[i] = rho[i] * dr if volume_rate else dr
-            if do_work:
-                m00 = m11 = m22 = m01 = m02 = m12 = 0.0
-                for t in range(n_chunks):
-                    m00 += rates[t, i, work_at]
+                        rates[own, grad_at + 2] += g02
+                        rates[own, grad_at + dim + 2] += g12
+                        rates[own, grad_at + 2 * dim] += g20
+                        rates[own, grad_at + 2 * dim + 1] += g21
+                        rates[own, grad_at + 2 * dim + 2] += g22
+        # each particle's rows of the chunks that reach it (ChunkLayout)
+        for k in prange(n_chunks):
+            total = sum_row()
+            for i in range(bounds[k], bounds[k + 1]):
+                for a in range(width):
+                    total[a, 0] = _chunk_sum(rates, a, i, k, bounds, tops, base, lowest)
+                drho[i] = rho[i] * total[0, 0] if volume_rate else total[0, 0]
+                if do_work:
+                    # the symmetric M_i: 00, 11, 22, then 01, 02, 12 (2-D: 00, 11, 01)
+                    m00 = total[work_at, 0]
+                    m11 = total[work_at + 1, 0] if dim >= 2 else 0.0
+                    m01 = total[work_at + (2 if dim == 2 else 3), 0] if dim >= 2 else 0.0
+                    m22 = total[work_at + 2, 0] if dim == 3 else 0.0
+                    m02 = total[work_at + 4, 0] if dim == 3 else 0.0
+                    m12 = total[work_at + 5, 0] if dim == 3 else 0.0
+                    # P_i : M_i over the symmetric M_i (off-diagonal entries: both terms)
+                    pm = P[i, 0, 0] * m00
+                    trace = m00
                     if dim >= 2:
-                        m11 += rates[t, i, work_at + 1]
-                        m01 += rates[t, i, work_at + (2 if dim == 2 else 3)]
+                        pm += P[i, 1, 1] * m11 + 0.5 * (P[i, 0, 1] + P[i, 1, 0]) * m01
+                        trace += m11
                     if dim == 3:
-                        m22 += rates[t, i, work_at + 2]
-                        m02 += rates[t, i, work_at + 4]
-                        m12 += rates[t, i, work_at + 5]
-                # P_i : M_i over the symmetric M_i (off-diagonal entries: both terms)
-                pm = P[i, 0, 0] * m00
-                trace = m00
-                if dim >= 2:
-                    pm += P[i, 1, 1] * m11 + 0.5 * (P[i, 0, 1] + P[i, 1, 0]) * m01
-                    trace += m11
-                if dim == 3:
-                    pm += P[i, 2, 2] * m22 + 0.5 * ((P[i, 0, 2] + P[i, 2, 0]) * m02
-                                                    + (P[i, 1, 2] + P[i, 2, 1]) * m12)
-                    trace += m22
-                work[i] = wk + pm
-                # deviatoric: S/rho^2 = P + p/rho^2 I
-                work_dev[i] = pm + p[i] / (rho[i] * rho[i]) * trace
-            if full_L:
-                for a in range(3):
-                    for b in range(3):
-                        L[i, a, b] = 0.0
-                for a in range(dim):
-                    for b in range(dim):
-                        s = 0.0
-                        for t in range(n_chunks):
-                            s += rates[t, i, grad_at + a * dim + b]
-                        L[i, a, b] = s
+                        pm += P[i, 2, 2] * m22 + 0.5 * ((P[i, 0, 2] + P[i, 2, 0]) * m02
+                                                        + (P[i, 1, 2] + P[i, 2, 1]) * m12)
+                        trace += m22
+                    work[i] = total[1, 0] + pm
+                    # deviatoric: S/rho^2 = P + p/rho^2 I
+                    work_dev[i] = pm + p[i] / (rho[i] * rho[i]) * trace
+                if full_L:
+                    for a in range(3):
+                        for b in range(3):
+                            L[i, a, b] = 0.0
+                    for a in range(dim):
+                        for b in range(dim):
+                            L[i, a, b] = total[grad_at + a * dim + b, 0]
 
     return material_pass
 
@@ -592,6 +658,14 @@ def _exponent(use_R, n_exp):
     """The artificial stress's exponent (an integer >= 1, :class:`.solver.ArtificialStress`)
     as a build constant: 0 when the term is off."""
     return int(n_exp) if use_R else 0
+
+
+def _layout_of(buffers, indices):
+    """The (bounds, tops, base, lowest) of buffers laid out for the list ``indices``."""
+    if buffers.layout is None or buffers.layout.indices is not indices:
+        raise ValueError("half_pairs: the scatter buffers are laid out for another list; "
+                         "get them from ScatterBuffers.for_pass with this list")
+    return buffers.arrays()
 
 
 def force_pass(kind, dim, nq, offsets, indices, x, v, m, rho, h, c, P, R, e, p, alpha, beta,
@@ -603,14 +677,15 @@ def force_pass(kind, dim, nq, offsets, indices, x, v, m, rho, h, c, P, R, e, p, 
     list.
 
     Args:
-        buffers: the :class:`ScatterBuffers` of this pass (:meth:`ScatterBuffers.for_pass`).
+        buffers: the :class:`ScatterBuffers` of this pass, laid out for this list
+            (:meth:`ScatterBuffers.for_pass`).
         record: a :class:`PairRecord` over the half list to fill (the material pass at
             the same positions reads it).
     """
-    bounds = chunk_bounds(offsets, buffers.key[0])
+    layout = _layout_of(buffers, indices)
     compiled = force_kernel(kind, dim, alpha > 0.0 or beta > 0.0, _exponent(use_R, n_exp),
                             alpha_u > 0.0, xsph_eps > 0.0)
-    compiled(nq, offsets, indices, bounds, x, v, m, rho, h, c, P, R, e, p, alpha, beta,
+    compiled(nq, offsets, indices, *layout, x, v, m, rho, h, c, P, R, e, p, alpha, beta,
              inv_wdp, xsph_eps, alpha_u, acc, de, xsph, buffers.force, buffers.heat,
              buffers.xsph, *record.arrays())
 
@@ -625,16 +700,16 @@ def material_pass(kind, dim, nq, offsets, indices, x, v, vo, m, rho, h, c, P, R,
     (the dim x dim block, if full_L) and drho.
 
     Args:
-        buffers: the :class:`ScatterBuffers` of this pass.
+        buffers: the :class:`ScatterBuffers` of this pass, laid out for this list.
         record: the :class:`PairRecord` of :func:`force_pass` over the same
             half list and positions, or None to evaluate the list.
     """
-    bounds = chunk_bounds(offsets, buffers.key[0])
+    layout = _layout_of(buffers, indices)
     viscous = alpha > 0.0 or beta > 0.0
     compiled = material_kernel(kind, dim, bool(do_work), bool(full_L), viscous and do_work,
                                _exponent(use_R and do_work, n_exp), bool(volume_rate),
                                record is not None)
     # the volumes once per particle, not a division per pair
-    compiled(nq, offsets, indices, bounds, x, v, vo, m, rho, m / rho, h, c, P, R, p, alpha,
+    compiled(nq, offsets, indices, *layout, x, v, vo, m, rho, m / rho, h, c, P, R, p, alpha,
              beta, inv_wdp, work, work_dev, L, drho, buffers.rates,
              *(_NO_RECORD if record is None else record.arrays()))

@@ -25,6 +25,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
+from .._jit import parallel_and_serial, runs_serial
 from ..materials import eos_update, update_points
 from ..materials.layout import KIND_STRENGTH, P_G, P_RHO0, STRENGTH_NONE
 from . import half_pairs
@@ -56,8 +57,7 @@ OVERLAP_FRACTION = 0.5
 CONSISTENCY_BOUNDS = (0.75, 1.25)
 
 
-@njit(parallel=True, cache=True)
-def kick_drift_points(n, flags, acc, xsph, use_xsph, dt_kick, dt, v, x):
+def _kick_drift_form(n, flags, acc, xsph, use_xsph, dt_kick, dt, v, x):
     """v += dt_kick a for the free particles, then x += dt v (+ their XSPH correction),
     for i < n (in place; fixed particles keep their velocity and drift with it)."""
     dim = x.shape[1]
@@ -70,6 +70,16 @@ def kick_drift_points(n, flags, acc, xsph, use_xsph, dt_kick, dt, v, x):
                 x[i, a] += dt * (v[i, a] + xsph[i, a])
             else:
                 x[i, a] += dt * v[i, a]
+
+
+_kick_drift_threads, _kick_drift_serial = parallel_and_serial(_kick_drift_form)
+
+
+def kick_drift_points(n, flags, acc, xsph, use_xsph, dt_kick, dt, v, x):
+    """:func:`_kick_drift_form` on numba's threads, or on one below
+    :data:`dolfinx_sph._jit.SERIAL_VALUES` values (a thread wake-up costs more)."""
+    kick = _kick_drift_serial if runs_serial(n, x.shape[1]) else _kick_drift_threads
+    kick(n, flags, acc, xsph, use_xsph, dt_kick, dt, v, x)
 
 
 @njit(cache=True)
@@ -884,9 +894,11 @@ class SPHSolver:
         self._old_valid = True
 
     def _scatter_buffers(self):
+        """The half passes' buffers laid out for the current half list."""
+        nb = self.neighbours
         self._scatter = half_pairs.ScatterBuffers.for_pass(
-            self._scatter, self.ps.n, self.ps.dim, self.alpha_u > 0.0, self.xsph > 0.0,
-            self.has_strength)
+            self._scatter, nb.half_offsets, nb.half_indices, self.ps.n_owned, self.ps.dim,
+            self.alpha_u > 0.0, self.xsph > 0.0, self.has_strength)
         return self._scatter
 
     def _material_pass(self, inv_wdp):
