@@ -49,15 +49,39 @@ print(json.dumps(out))
 """
 
 
-def _run(names, cache_dir):
-    """The CHILD's output for ``names`` in a fresh serial process using ``cache_dir``."""
+#: Runs the 1-D half force pass once and prints whether it came from the disk cache.
+CHILD_HALF_PASS = """
+import json
+import numpy as np
+from dolfinx_sph.sph import half_pairs
+from dolfinx_sph.sph.neighbours import neighbour_pairs, upper_pairs
+n = 20
+x = np.linspace(0.0, 0.019, n)[:, None]
+h = np.full(n, 0.0013)
+off, ind = upper_pairs(*neighbour_pairs(x, h, n_query=n, skin=0.0), n)
+ones = np.ones(n)
+P = np.zeros((n, 1, 1))
+buffers = half_pairs.ScatterBuffers.for_pass(None, off, ind, n, 1, False, False, False)
+record = half_pairs.PairRecord(ind.shape[0], n, True)
+half_pairs.force_pass(0, 1, n, off, ind, x, np.zeros((n, 1)), ones, 1000.0 * ones, h, ones,
+                      P, P, ones, ones, 1.0, 2.0, False, 0, 1.0, 0.0, 0.0, np.zeros((n, 1)),
+                      np.zeros(n), np.zeros((n, 1)), buffers=buffers, record=record)
+build = half_pairs.force_kernel(0, 1, True, 0, False, False)
+hits = sum(build.stats.cache_hits.values())
+misses = sum(build.stats.cache_misses.values())
+print(json.dumps({"from_cache": hits > 0 and misses == 0}))
+"""
+
+
+def _run(names, cache_dir, child=CHILD):
+    """The child's output for ``names`` in a fresh serial process using ``cache_dir``."""
     import dolfinx_sph
     env = {k: v for k, v in os.environ.items() if not k.startswith(("OMPI_", "PMIX_"))}
     env["NUMBA_CACHE_DIR"] = str(cache_dir)
     # the package as this process imports it (pytest may have put the checkout on sys.path)
     package_root = os.path.dirname(os.path.dirname(os.path.abspath(dolfinx_sph.__file__)))
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [package_root, env.get("PYTHONPATH")]))
-    done = subprocess.run([sys.executable, "-c", CHILD, *names], env=env, cwd=cache_dir,
+    done = subprocess.run([sys.executable, "-c", child, *names], env=env, cwd=cache_dir,
                           capture_output=True, text=True, check=False)
     assert done.returncode == 0, done.stderr[-2000:]
     return json.loads(done.stdout.strip().splitlines()[-1])
@@ -88,6 +112,14 @@ def test_fe_cells_compiled_apart_load_back_apart(tmp_path):
             want = _expected(name)
             assert np.allclose(loaded[name]["figures"], want, rtol=1e-12,
                                atol=1e-12 * np.abs(want).max()), name
+
+
+def test_half_passes_load_from_the_cache_in_a_new_process(tmp_path):
+    """numba keys a closure's cache entry on its pickled cells. The half passes hold
+    ``stack_rows``' dispatcher, and while it (and the intrinsic it calls) pickled with a
+    uuid drawn per process, every process compiled the passes again."""
+    assert not _run([], tmp_path, child=CHILD_HALF_PASS)["from_cache"]
+    assert _run([], tmp_path, child=CHILD_HALF_PASS)["from_cache"], "compiled again"
 
 
 def _symbol_name(dispatcher):
