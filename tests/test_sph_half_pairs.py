@@ -128,6 +128,18 @@ def test_chunk_layout_rows_hold_every_row_a_chunk_reaches():
     assert base[-1] <= nq + MANY_CHUNKS * (reach + 1) < MANY_CHUNKS * x.shape[0] / 4
 
 
+def test_buffers_laid_out_for_another_list_are_refused():
+    (x, v, vo, m, rho, h, c, e, p, P, R), nq, off, ind = _listed_cloud(2)
+    hoff, hind = upper_pairs(off, ind, nq)
+    noff, nind = pairs_within(hoff, hind, nq, x, h, skin=0.0)
+    buffers = half_pairs.ScatterBuffers.for_pass(None, hoff, hind, nq, 2, True, True, True)
+    record = half_pairs.PairRecord(hind.shape[0], nq, True)
+    out = [np.zeros((nq, 2)), np.zeros(nq), np.zeros((nq, 2))]
+    with pytest.raises(ValueError, match="laid out for another list"):
+        half_pairs.force_pass(0, 2, nq, noff, nind, x, vo, m, rho, h, c, P, R, e, p,
+                              *TERMS["every term"][0], *out, buffers=buffers, record=record)
+
+
 def _compare(dim, options, full_L, *, n_chunks=None):
     (x, v, vo, m, rho, h, c, e, p, P, R), nq, off, ind = _listed_cloud(dim)
     hoff, hind = upper_pairs(off, ind, nq)

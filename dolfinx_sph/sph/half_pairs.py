@@ -123,6 +123,7 @@ class ChunkLayout:
 
     def __init__(self, offsets, indices, n_query, n_chunks):
         self.indices = indices  # the list it was made for (held: its identity is the key)
+        self.n_query = n_query
         self.bounds = chunk_bounds(offsets, n_chunks)
         self.tops = np.empty(n_chunks, dtype=np.int64)
         _reach(offsets, indices, self.bounds, n_query, self.tops)
@@ -213,8 +214,9 @@ def force_kernel(kind, dim, viscous, stress_exponent, conduction, xsph):
     both (docs/sph.md, "Performance", 2026-12-24).
 
     Returns:
-        The njit pass; its arguments are those of :func:`force_pass` from ``nq``, with
-        bounds, the buffers' rows and the record's arrays (see the wrapper).
+        The njit pass; its arguments are those of :func:`force_pass` from ``offsets``,
+        with the layout's arrays (:meth:`ScatterBuffers.arrays`), the buffers' rows and the
+        record's arrays (see the wrapper).
     """
     # the artificial stress is on with a (constant: the factor's power unrolled) exponent
     use_R = stress_exponent > 0
@@ -226,8 +228,8 @@ def force_kernel(kind, dim, viscous, stress_exponent, conduction, xsph):
 
     @specialisation(_flag_tag(kind, dim, stress_exponent, viscous=viscous,
                               conduction=conduction, xsph=xsph), parallel=True, **VECTOR_LOOP)
-    def force_pass(nq, offsets, indices, bounds, tops, base, lowest, x, v, m, rho, h, c, P,
-                   R, e, p, alpha, beta, inv_wdp, xsph_eps, alpha_u,
+    def force_pass(offsets, indices, bounds, tops, base, lowest, x, v, m, rho, h, c, P, R,
+                   e, p, alpha, beta, inv_wdp, xsph_eps, alpha_u,
                    acc, de, xsph_out, f_buf, de_buf, xs_buf,
                    pair_j, pair_F, pair_Pi, pair_count):
         norm = kernel_norm(kind, dim)
@@ -395,8 +397,9 @@ def material_kernel(kind, dim, do_work, full_L, viscous_work, stress_exponent, v
     to both rows and neither P_j nor p_j is read per pair.
 
     Returns:
-        The njit pass; its arguments are those of :func:`material_pass` from ``nq``, with
-        bounds, the volumes m / rho, the rate rows and the record's arrays.
+        The njit pass; its arguments are those of :func:`material_pass` from ``offsets``,
+        with the layout's arrays, the volumes m / rho, the rate rows and the record's
+        arrays.
     """
     use_R = stress_exponent > 0  # the artificial stress's work, as in force_kernel
     work_at, grad_at = rate_columns(dim)
@@ -408,8 +411,8 @@ def material_kernel(kind, dim, do_work, full_L, viscous_work, stress_exponent, v
     @specialisation(_flag_tag(kind, dim, stress_exponent, work=do_work, L=full_L,
                               viscous=viscous_work, volume=volume_rate, recorded=recorded),
                     parallel=True, **VECTOR_LOOP)
-    def material_pass(nq, offsets, indices, bounds, tops, base, lowest, x, v, vo, m, rho, vol,
-                      h, c, P, R, p, alpha, beta, inv_wdp, work, work_dev, L, drho, rates,
+    def material_pass(offsets, indices, bounds, tops, base, lowest, x, v, vo, m, rho, vol, h,
+                      c, P, R, p, alpha, beta, inv_wdp, work, work_dev, L, drho, rates,
                       pair_j, pair_F, pair_Pi, pair_count):
         norm = kernel_norm(kind, dim)
         n_chunks = bounds.shape[0] - 1
@@ -660,9 +663,11 @@ def _exponent(use_R, n_exp):
     return int(n_exp) if use_R else 0
 
 
-def _layout_of(buffers, indices):
-    """The (bounds, tops, base, lowest) of buffers laid out for the list ``indices``."""
-    if buffers.layout is None or buffers.layout.indices is not indices:
+def _layout_of(buffers, indices, n_query):
+    """The (bounds, tops, base, lowest) of buffers laid out for the list ``indices`` over
+    n_query particles."""
+    layout = buffers.layout
+    if layout is None or layout.indices is not indices or layout.n_query != n_query:
         raise ValueError("half_pairs: the scatter buffers are laid out for another list; "
                          "get them from ScatterBuffers.for_pass with this list")
     return buffers.arrays()
@@ -682,10 +687,10 @@ def force_pass(kind, dim, nq, offsets, indices, x, v, m, rho, h, c, P, R, e, p, 
         record: a :class:`PairRecord` over the half list to fill (the material pass at
             the same positions reads it).
     """
-    layout = _layout_of(buffers, indices)
+    layout = _layout_of(buffers, indices, nq)
     compiled = force_kernel(kind, dim, alpha > 0.0 or beta > 0.0, _exponent(use_R, n_exp),
                             alpha_u > 0.0, xsph_eps > 0.0)
-    compiled(nq, offsets, indices, *layout, x, v, m, rho, h, c, P, R, e, p, alpha, beta,
+    compiled(offsets, indices, *layout, x, v, m, rho, h, c, P, R, e, p, alpha, beta,
              inv_wdp, xsph_eps, alpha_u, acc, de, xsph, buffers.force, buffers.heat,
              buffers.xsph, *record.arrays())
 
@@ -704,12 +709,12 @@ def material_pass(kind, dim, nq, offsets, indices, x, v, vo, m, rho, h, c, P, R,
         record: the :class:`PairRecord` of :func:`force_pass` over the same
             half list and positions, or None to evaluate the list.
     """
-    layout = _layout_of(buffers, indices)
+    layout = _layout_of(buffers, indices, nq)
     viscous = alpha > 0.0 or beta > 0.0
     compiled = material_kernel(kind, dim, bool(do_work), bool(full_L), viscous and do_work,
                                _exponent(use_R and do_work, n_exp), bool(volume_rate),
                                record is not None)
     # the volumes once per particle, not a division per pair
-    compiled(nq, offsets, indices, *layout, x, v, vo, m, rho, m / rho, h, c, P, R, p, alpha,
+    compiled(offsets, indices, *layout, x, v, vo, m, rho, m / rho, h, c, P, R, p, alpha,
              beta, inv_wdp, work, work_dev, L, drho, buffers.rates,
              *(_NO_RECORD if record is None else record.arrays()))
