@@ -3,9 +3,12 @@
 Prints particle-steps/s, ns per pair interaction and the split between neighbour search
 and the rate passes for 1 and 2 threads, and the rate with the neighbour search amortised
 in (one rebuild per the steps the particles' drift allows: the blocks are compressed at
-an impact's rate, IMPACT_SPEED); the last line is one JSON object. Throughput per
-core is computed from the process CPU time (the machine may be shared: wall time then
-measures the other load too); the two-thread speed-up from wall time. Under mpirun it
+an impact's rate, IMPACT_SPEED); the last line is one JSON object. The timed blocks run
+in rounds, each a block of every case at every thread count, and each reports its
+fastest block; the two-thread speed-up and the cost per particle-step of the largest
+block over the 1e4 block are printed from the fastest blocks and as the median over the
+rounds of the ratio within a round (the blocks of one round seconds apart: the speed
+of a shared VM drifts over minutes). Under mpirun it
 measures the distributed solver instead (one thread per rank, wall time of the slowest
 rank, ghost traffic and migration included).
 
@@ -66,36 +69,30 @@ WARM_UP = 30
 BUILDS = 5
 
 
-def measure(name, make, threads, steps, repeats):
-    """Time `repeats` blocks of `steps` steps after a warm-up and keep the fastest block
-    (the machine may be shared: the other load only ever slows a block down); returns a
-    dict of figures."""
-    numba.set_num_threads(threads)
-    ps, table, options = make()
-    solver = SPHSolver(ps, table, **options)
-    dt = solver.stable_dt()
-    for _ in range(WARM_UP):
+def _time_block(solver, dt, steps):
+    """Time one block of `steps` steps: (wall s, CPU s, the solver's stage timings, list
+    rebuilds in it)."""
+    for key in solver.timings:
+        solver.timings[key] = 0.0
+    builds0 = solver.neighbours.n_builds
+    t0 = time.perf_counter()
+    c0 = time.process_time()
+    for _ in range(steps):
         solver.step(dt)
-    best = None
-    for _ in range(repeats):
-        for key in solver.timings:
-            solver.timings[key] = 0.0
-        builds0 = solver.neighbours.n_builds
-        t0 = time.perf_counter()
-        c0 = time.process_time()
-        for _ in range(steps):
-            solver.step(dt)
-        wall = time.perf_counter() - t0
-        cpu = time.process_time() - c0
-        if best is None or wall < best[0]:
-            best = (wall, cpu, dict(solver.timings), solver.neighbours.n_builds - builds0)
-    wall, cpu, timings, rebuilds = best
-    # a rebuild on its own (the best of BUILDS: the cell sort and the lists) and a filter
-    # of the half list, and how often they come at the particles' drift (linear over a few
-    # steps): the half list is filtered each time the drift has used up its skin, and the
-    # full list rebuilt instead when it has less than one more half skin left, so after
-    # floor(skin / half_skin) half skins with one filter fewer in between. The amortised
-    # rate carries those, whichever block was the fastest.
+    wall = time.perf_counter() - t0
+    cpu = time.process_time() - c0
+    return wall, cpu, dict(solver.timings), solver.neighbours.n_builds - builds0
+
+
+def _search_cost(solver):
+    """Seconds a step of the list's upkeep costs at the particles' drift, and its parts.
+
+    A rebuild on its own (the best of BUILDS: the cell sort and the lists) and a filter
+    of the half list, and how often they come at the particles' drift (linear over a few
+    steps): the half list is filtered each time the drift has used up its skin, and the
+    full list rebuilt instead when it has less than one more half skin left, so after
+    floor(skin / half_skin) half skins with one filter fewer in between.
+    """
     rebuild = refilter = np.inf
     nb = solver.neighbours
     for _ in range(BUILDS):
@@ -107,14 +104,61 @@ def measure(name, make, threads, steps, repeats):
         nb.filter_half(solver.ps.x, solver.ps.h)
         refilter = min(refilter, time.perf_counter() - t1)
     drift_steps = 3
+    dt = solver.stable_dt()
     for _ in range(drift_steps):
         solver.step(dt)
     per_step = nb.drift(solver.ps.x, solver.ps.h) / drift_steps
     halves = math.floor(nb.skin / nb.half_skin)
     steps_per_rebuild = halves * nb.half_skin / per_step
     filters_per_rebuild = halves - 1
-    amortised = ((wall - timings["search"]) / steps
-                 + (rebuild + filters_per_rebuild * refilter) / steps_per_rebuild)
+    per_step_cost = (rebuild + filters_per_rebuild * refilter) / steps_per_rebuild
+    return per_step_cost, rebuild, refilter, steps_per_rebuild, filters_per_rebuild
+
+
+def _amortised_step(block, steps, search_per_step):
+    """Seconds a step of a timed block costs with its own search replaced by the upkeep
+    at the particles' drift (a block may hold a rebuild or not)."""
+    wall, _, timings, _ = block
+    return (wall - timings["search"]) / steps + search_per_step
+
+
+def measure(cases, threads, steps, repeats):
+    """Time `repeats` rounds of blocks of `steps` steps after a warm-up: each round runs
+    a block of every case at every thread count in turn, so that the thread counts and
+    the cases are compared within seconds of each other (this VM's speed drifts over
+    minutes; the other load only ever slows a block down). Each (case, threads) reports
+    its fastest block; returns the list of figure dicts and, per (case, threads), the
+    amortised seconds a step of each round."""
+    runs = []
+    for name, make in cases:
+        numba.set_num_threads(max(threads))
+        ps, table, options = make()
+        solver = SPHSolver(ps, table, **options)
+        dt = solver.stable_dt()
+        for _ in range(WARM_UP):
+            solver.step(dt)
+        runs.append((name, solver, dt, {count: [] for count in threads}))
+    for _ in range(repeats):
+        for _, solver, dt, blocks in runs:
+            for count in threads:
+                numba.set_num_threads(count)
+                blocks[count].append(_time_block(solver, dt, steps))
+    results, rounds = [], {}
+    for name, solver, _, blocks in runs:
+        for count in threads:
+            numba.set_num_threads(count)
+            upkeep = _search_cost(solver)
+            rounds[name, count] = [_amortised_step(b, steps, upkeep[0]) for b in blocks[count]]
+            best = min(blocks[count], key=lambda b: b[0])
+            results.append(_figures(name, solver, count, steps, best, upkeep))
+    return results, rounds
+
+
+def _figures(name, solver, threads, steps, best, upkeep):
+    """The printed figures of one (case, threads) from its fastest block."""
+    wall, cpu, timings, rebuilds = best
+    per_step_cost, rebuild, refilter, steps_per_rebuild, filters_per_rebuild = upkeep
+    amortised = _amortised_step(best, steps, per_step_cost)
     n = solver.ps.n_owned
     listed = int(solver.neighbours.offsets[-1])  # neighbours in the list (with skin)
     pairs = int(solver.neighbours.half_offsets[-1])  # pairs, each once, that the passes run
@@ -153,7 +197,8 @@ def measure(name, make, threads, steps, repeats):
           f"{filters_per_rebuild:.0f} filters ({out['filter_ms']:.1f} ms) between: "
           f"amortised {out['particle_steps_per_s_amortised']:.3e} particle-steps/s\n"
           f"{'':10s} ns per particle-step: "
-          + "  ".join(f"{key} {value:.0f}" for key, value in out["stage_ns"].items()))
+          + "  ".join(f"{key} {value:.0f}" for key, value in out["stage_ns"].items()),
+          flush=True)
     return out
 
 
@@ -192,8 +237,9 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--large", action="store_true", help="also the 1e6-particle block")
     parser.add_argument("--steps", type=int, default=10, help="steps per timed block")
-    parser.add_argument("--repeats", type=int, default=3,
-                        help="timed blocks per case; the fastest is reported")
+    parser.add_argument("--repeats", type=int, default=5,
+                        help="rounds of timed blocks (one per case and thread count in "
+                             "each); the fastest block is reported")
     parser.add_argument("--cases", nargs="+", choices=CASES, default=None,
                         help="only these cases (default: all but block1e6 unless --large)")
     parser.add_argument("--threads", type=int, nargs="+", choices=(1, 2), default=[1, 2],
@@ -208,17 +254,31 @@ def main():
         if comm.rank == 0:
             print(json.dumps({"results": results}))
         return
-    results = []
-    for name, make in cases:
-        for threads in args.threads:
-            results.append(measure(name, make, threads, args.steps, args.repeats))
+    results, rounds = measure(cases, args.threads, args.steps, args.repeats)
     summary = {"results": results}
+    # ratios of blocks of the same round (seconds apart), median over the rounds, beside
+    # the ratios of the fastest blocks
     if len(args.threads) == 2:
         for name, _ in cases:
             one = [r for r in results if r["case"] == name and r["threads"] == 1][0]
             two = [r for r in results if r["case"] == name and r["threads"] == 2][0]
-            summary[f"{name}_speedup_2_threads"] = (two["particle_steps_per_s"]
-                                                    / one["particle_steps_per_s"])
+            summary[f"{name}_speedup_2_threads"] = (two["particle_steps_per_s_amortised"]
+                                                    / one["particle_steps_per_s_amortised"])
+            summary[f"{name}_speedup_2_threads_round_median"] = float(np.median(
+                np.divide(rounds[name, 1], rounds[name, 2])))
+    small, large = "block1e4", "block1e6" if "block1e6" in chosen else "block1e5"
+    if small in chosen and large in chosen:
+        for count in args.threads:
+            # seconds per particle-step, amortised, of each round
+            per = {name: np.divide(rounds[name, count], [r["particles"] for r in results
+                                                         if r["case"] == name][0])
+                   for name in (small, large)}
+            summary[f"cost_{large}_over_{small}_{count}_threads"] = float(
+                per[large].min() / per[small].min())
+            summary[f"cost_{large}_over_{small}_{count}_threads_round_median"] = float(
+                np.median(per[large] / per[small]))
+    print("\n".join(f"{key}: {value:.3f}" for key, value in summary.items()
+                    if key != "results"))
     print(json.dumps(summary))
 
 

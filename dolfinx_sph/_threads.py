@@ -12,12 +12,34 @@ import os
 
 logger = logging.getLogger(__name__)
 
-# numba's OpenMP threads spin at their barriers by default. On a machine that other jobs
-# share, a spinning thread takes the core from the one it waits for: the quick 2-D
-# plain-hybrid ball impact took 71 s with spinning and 8.6 s with sleeping threads, on
-# this 2-core machine with one other job. Set before numba loads its threading layer (at
-# the first parallel kernel); a value the user set is kept.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+#: Spins of a waiting OpenMP thread before it sleeps (libgomp's GOMP_SPINCOUNT; libgomp
+#: estimates 100 000 spins a millisecond, so about 0.1 ms): long enough to span the gaps
+#: between a step's parallel regions, short enough to give a shared core back soon.
+SPIN_COUNT = 10_000
+
+
+def wait_policy(environ):
+    """Set libgomp's waiting in ``environ`` unless the user set it (returns the dict).
+
+    numba's OpenMP threads spin about 3 ms at a barrier by default. When other jobs share
+    the machine, a spinning thread takes the core from the one it waits for: the quick
+    2-D plain-hybrid ball impact took 71 s spinning and 8.6 s with sleeping threads, on
+    this 2-core machine with one other job. A thread that sleeps at once pays a wake-up
+    at every parallel region, which on this VM cost the rings' two-thread step almost
+    all of its gain (medians 9.5-10.7 ms against 10.5-11.2 on one thread). With a short
+    spin (:data:`SPIN_COUNT`, then sleep) it is 5.9-6.1 ms; with one other CPU-bound job
+    16 ms against 11 with sleeping threads. On a shared machine set
+    ``OMP_WAIT_POLICY=PASSIVE`` (sleep at once); a user's ``OMP_WAIT_POLICY`` or
+    ``GOMP_SPINCOUNT`` is kept as it is.
+    """
+    if "OMP_WAIT_POLICY" not in environ and "GOMP_SPINCOUNT" not in environ:
+        environ["OMP_WAIT_POLICY"] = "PASSIVE"  # after the spin: sleep
+        environ["GOMP_SPINCOUNT"] = str(SPIN_COUNT)
+    return environ
+
+
+# before numba loads its threading layer (at the first parallel kernel)
+wait_policy(os.environ)
 
 
 def threads_per_rank(cores, ranks_on_node):

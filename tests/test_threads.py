@@ -5,7 +5,7 @@ import os
 import numba
 from mpi4py import MPI
 
-from dolfinx_sph._threads import share_cores, threads_per_rank
+from dolfinx_sph._threads import SPIN_COUNT, share_cores, threads_per_rank, wait_policy
 
 
 def test_threads_per_rank_divides_the_cores():
@@ -28,6 +28,9 @@ def test_ranks_on_a_node_do_not_oversubscribe_it():
     node.Free()
 
 
-def test_idle_threads_sleep_unless_the_user_chose():
-    import dolfinx_sph  # noqa: F401  (sets the default on import)
-    assert os.environ.get("OMP_WAIT_POLICY", "").upper() in ("PASSIVE", "ACTIVE")
+def test_idle_threads_spin_briefly_then_sleep_unless_the_user_chose():
+    assert wait_policy({}) == {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": str(SPIN_COUNT)}
+    assert wait_policy({"OMP_WAIT_POLICY": "ACTIVE"}) == {"OMP_WAIT_POLICY": "ACTIVE"}
+    assert wait_policy({"GOMP_SPINCOUNT": "0"}) == {"GOMP_SPINCOUNT": "0"}
+    # set in this process before numba's threading layer loaded
+    assert "GOMP_SPINCOUNT" in os.environ or "OMP_WAIT_POLICY" in os.environ

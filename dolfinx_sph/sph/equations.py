@@ -28,7 +28,7 @@ Libersky et al., J. Comput. Phys. 109 (1993) 67 for the solid form), with
   ``mu_ij = h_ij (v_ij . x_ij) / (r_ij^2 + 0.01 h_ij^2)``;
 - artificial stress (Monaghan, J. Comput. Phys. 159 (2000) 290; Gray, Monaghan & Swift,
   Comput. Methods Appl. Mech. Eng. 190 (2001) 6641): ``f_ij = W(r_ij)/W(dp)``, ``R`` from
-  :func:`artificial_stress`;
+  :func:`stress_terms`;
 - artificial conductivity (Price, J. Comput. Phys. 227 (2008) 10040):
   ``de_i/dt += sum_j m_j alpha_u v_sig (e_i - e_j) / rho_ij F_ij r_ij`` with
   ``v_sig = sqrt(|p_i - p_j| / rho_ij)`` (removes wall heating at contacts and shocks);
@@ -53,15 +53,14 @@ ETA_AV = 0.01
 _Q_FLOOR2 = 1e-4
 
 
-@njit(cache=True)
-def stress_over_rho2(dim, n, p, S, rho, out):
-    """out[i] = (-p_i I + S_i)[:dim, :dim] / rho_i^2 for i < n (serial: memory bound)."""
-    for i in range(n):
-        inv = 1.0 / (rho[i] * rho[i])
-        for a in range(dim):
-            for b in range(dim):
-                out[i, a, b] = S[i, a, b] * inv
-            out[i, a, a] -= p[i] * inv
+@njit(inline="always")
+def _stress_over_rho2_at(dim, i, p, S, rho, out):
+    """out[i] = (-p_i I + S_i)[:dim, :dim] / rho_i^2."""
+    inv = 1.0 / (rho[i] * rho[i])
+    for a in range(dim):
+        for b in range(dim):
+            out[i, a, b] = S[i, a, b] * inv
+        out[i, a, a] -= p[i] * inv
 
 
 @njit(cache=True)
@@ -101,51 +100,60 @@ def _jacobi_eig3(A, V):
                 V[k, q] = sn * vkp + cs * vkq
 
 
-@njit(parallel=True, cache=True)
-def artificial_stress(dim, n, epsilon, P, rho, out):
-    """Monaghan's artificial stress R_i from P_i = sigma_i / rho_i^2, for i < n.
+@njit(inline="always")
+def _artificial_stress_at(dim, i, epsilon, P, out):
+    """Monaghan's artificial stress R_i from P_i = sigma_i / rho_i^2.
 
     In the principal frame of sigma, ``R^kk = -epsilon sigma^kk / rho^2`` where
     ``sigma^kk > 0`` (tension) and 0 otherwise; rotated back to the lab frame.
     """
+    for a in range(dim):
+        for b in range(dim):
+            out[i, a, b] = 0.0
+    if dim == 1:
+        if P[i, 0, 0] > 0.0:
+            out[i, 0, 0] = -epsilon * P[i, 0, 0]
+    elif dim == 2:
+        sxx = P[i, 0, 0]
+        syy = P[i, 1, 1]
+        sxy = P[i, 0, 1]
+        mean = 0.5 * (sxx + syy)
+        rad = math.sqrt(0.25 * (sxx - syy) ** 2 + sxy * sxy)
+        theta = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
+        cs = math.cos(theta)
+        sn = math.sin(theta)
+        s1 = mean + rad  # along (cs, sn)
+        s2 = mean - rad  # along (-sn, cs)
+        r1 = -epsilon * s1 if s1 > 0.0 else 0.0
+        r2 = -epsilon * s2 if s2 > 0.0 else 0.0
+        out[i, 0, 0] = r1 * cs * cs + r2 * sn * sn
+        out[i, 1, 1] = r1 * sn * sn + r2 * cs * cs
+        out[i, 0, 1] = (r1 - r2) * cs * sn
+        out[i, 1, 0] = out[i, 0, 1]
+    else:
+        A = np.empty((3, 3))
+        V = np.empty((3, 3))
+        for a in range(3):
+            for b in range(3):
+                A[a, b] = P[i, a, b]
+        _jacobi_eig3(A, V)
+        for k in range(3):
+            s = A[k, k]
+            if s > 0.0:
+                r = -epsilon * s
+                for a in range(3):
+                    for b in range(3):
+                        out[i, a, b] += r * V[a, k] * V[b, k]
+
+
+@njit(parallel=True, cache=True)
+def stress_terms(dim, n, p, S, rho, use_R, epsilon, P, R):
+    """P_i = sigma_i / rho_i^2 and, with use_R, Monaghan's artificial stress R_i from it
+    (:func:`_artificial_stress_at`), for i < n: one parallel region for both."""
     for i in prange(n):
-        for a in range(dim):
-            for b in range(dim):
-                out[i, a, b] = 0.0
-        if dim == 1:
-            if P[i, 0, 0] > 0.0:
-                out[i, 0, 0] = -epsilon * P[i, 0, 0]
-        elif dim == 2:
-            sxx = P[i, 0, 0]
-            syy = P[i, 1, 1]
-            sxy = P[i, 0, 1]
-            mean = 0.5 * (sxx + syy)
-            rad = math.sqrt(0.25 * (sxx - syy) ** 2 + sxy * sxy)
-            theta = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
-            cs = math.cos(theta)
-            sn = math.sin(theta)
-            s1 = mean + rad  # along (cs, sn)
-            s2 = mean - rad  # along (-sn, cs)
-            r1 = -epsilon * s1 if s1 > 0.0 else 0.0
-            r2 = -epsilon * s2 if s2 > 0.0 else 0.0
-            out[i, 0, 0] = r1 * cs * cs + r2 * sn * sn
-            out[i, 1, 1] = r1 * sn * sn + r2 * cs * cs
-            out[i, 0, 1] = (r1 - r2) * cs * sn
-            out[i, 1, 0] = out[i, 0, 1]
-        else:
-            A = np.empty((3, 3))
-            V = np.empty((3, 3))
-            for a in range(3):
-                for b in range(3):
-                    A[a, b] = P[i, a, b]
-            _jacobi_eig3(A, V)
-            for k in range(3):
-                s = A[k, k]
-                if s > 0.0:
-                    r = -epsilon * s
-                    for a in range(3):
-                        for b in range(3):
-                            out[i, a, b] += r * V[a, k] * V[b, k]
+        _stress_over_rho2_at(dim, i, p, S, rho, P)
+        if use_R:
+            _artificial_stress_at(dim, i, epsilon, P, R)
 
 
 @njit(inline="always")

@@ -29,8 +29,8 @@ from .._jit import parallel_and_serial, runs_serial
 from ..materials import eos_update, update_points
 from ..materials.layout import KIND_STRENGTH, P_G, P_RHO0, STRENGTH_NONE
 from . import half_pairs
-from .equations import (artificial_stress, consistency_scale, density_sum, force_pass,
-                        material_pass, stress_over_rho2, summation_density)
+from .equations import (consistency_scale, density_sum, force_pass, material_pass,
+                        stress_terms, summation_density)
 from .kernels import SUPPORT, kernel_code, shape
 from .neighbours import (FILTER, VerletList, cell_sort_order, cross_pairs, neighbour_pairs,
                          restrict_columns, transpose_csr)
@@ -673,10 +673,8 @@ class SPHSolver:
     def _stress_terms(self):
         """P = sigma/rho^2 and the artificial stress R of all particles at their state."""
         ps = self.ps
-        stress_over_rho2(ps.dim, ps.n, ps.p, ps.S, ps.rho, self._P)
         use_R, eps, _ = self._art_stress_options()
-        if use_R:
-            artificial_stress(ps.dim, ps.n, eps, self._P, ps.rho, self._R)
+        stress_terms(ps.dim, ps.n, ps.p, ps.S, ps.rho, use_R, eps, self._P, self._R)
 
     def _images(self, x, v):
         """Mirror images of all particles at positions x, velocities v (current P, R)."""
@@ -700,10 +698,8 @@ class SPHSolver:
         dim = self.ps.dim
         ns = len(sources)
         Ps = np.zeros((ns, dim, dim))
-        stress_over_rho2(dim, ns, sources.p, sources.S, sources.rho, Ps)
         Rs = np.zeros((ns, dim, dim)) if use_R else np.zeros((1, dim, dim))
-        if use_R:
-            artificial_stress(dim, ns, eps, Ps, sources.rho, Rs)
+        stress_terms(dim, ns, sources.p, sources.S, sources.rho, use_R, eps, Ps, Rs)
         return Ps, Rs
 
     def _source_forces(self, s, use_R, eps, nexp, inv_wdp, *, pairs=None):
