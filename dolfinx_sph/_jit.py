@@ -52,6 +52,32 @@ def _stack_doubles(typingctx, size):
 _fixed_uuid(_stack_doubles, f"{__name__}._stack_doubles")
 
 
+@intrinsic
+def claim(typingctx, counter, index):
+    """Add one to ``counter[index]`` (int64) atomically and return the value before it.
+
+    Threads that take the items of a loop with it (one ``prange`` iteration per thread,
+    each claiming items until they run out) share the items at the pace of each thread:
+    a thread slowed by other work on its core takes fewer, where a static schedule makes
+    every thread wait for the slowest.
+    """
+    if not (isinstance(counter, nbtypes.Array) and counter.dtype == nbtypes.int64
+            and isinstance(index, nbtypes.Integer)):
+        return None
+
+    def codegen(context, builder, signature, args):
+        array_type = signature.args[0]
+        array = context.make_array(array_type)(context, builder, args[0])
+        where = context.cast(builder, args[1], signature.args[1], nbtypes.intp)
+        pointer = cgutils.get_item_pointer(context, builder, array_type, array, [where])
+        one = context.get_constant(nbtypes.int64, 1)
+        return builder.atomic_rmw("add", pointer, one, "monotonic")
+    return nbtypes.int64(counter, index), codegen
+
+
+_fixed_uuid(claim, f"{__name__}.claim")
+
+
 def specialisation(tag, **options):
     """Decorator: ``njit(cache=True, **options)`` of a closure built for the constants ``tag``.
 

@@ -128,6 +128,37 @@ def test_chunk_layout_rows_hold_every_row_a_chunk_reaches():
     assert base[-1] <= nq + MANY_CHUNKS * (reach + 1) < MANY_CHUNKS * x.shape[0] / 4
 
 
+def test_results_do_not_depend_on_which_thread_takes_a_chunk():
+    """The threads claim the chunks in turn (as they come free): a chunk's rows and the
+    order of each particle's sum over them are the layout's, so the same chunks on one
+    thread and on two give the same bits."""
+    (x, v, vo, m, rho, h, c, e, p, P, R), nq, off, ind = _listed_cloud(3)
+    hoff, hind = upper_pairs(off, ind, nq)
+    options, full_L = TERMS["every term"]
+    alpha, beta, use_R, n_exp, inv_wdp = options[:5]
+    results = []
+    before = numba.get_num_threads()
+    try:
+        for threads in (1, min(2, numba.config.NUMBA_NUM_THREADS)):
+            numba.set_num_threads(threads)
+            buffers = half_pairs.ScatterBuffers.for_pass(None, hoff, hind, nq, 3, True, True,
+                                                         True, n_chunks=MANY_CHUNKS)
+            record = half_pairs.PairRecord(hind.shape[0], nq, True)
+            forces = [np.zeros((nq, 3)), np.zeros(nq), np.zeros((nq, 3))]
+            half_pairs.force_pass(0, 3, nq, hoff, hind, x, vo, m, rho, h, c, P, R, e, p,
+                                  *options, *forces, buffers=buffers, record=record)
+            rates = [np.zeros(nq), np.zeros(nq), np.zeros((nq, 3, 3)), np.zeros(nq)]
+            half_pairs.material_pass(0, 3, nq, hoff, hind, x, v, vo, m, rho, h, c, P, R, p,
+                                     True, full_L, alpha, beta, use_R, n_exp, inv_wdp,
+                                     *rates, False, buffers=buffers, record=record)
+            results.append(forces + rates)
+    finally:
+        numba.set_num_threads(before)
+    assert np.abs(results[0][0]).max() > 0.0
+    for a, b in zip(*results):
+        assert np.array_equal(a, b)
+
+
 def test_buffers_laid_out_for_another_list_are_refused():
     (x, v, vo, m, rho, h, c, e, p, P, R), nq, off, ind = _listed_cloud(2)
     hoff, hind = upper_pairs(off, ind, nq)
