@@ -10,8 +10,9 @@ had cached them in separate processes, and divided by zero. Each build is theref
 after its constants, and so is each of the two builds of a function with and without
 threads, whose cache files would otherwise be one (numba issue 6845).
 
-It also holds the pieces that let LLVM vectorise a pair loop (:func:`stack_rows`) and the
-size below which a memory-bound loop runs on one thread (:func:`runs_serial`).
+It also holds the pieces that let LLVM vectorise a pair loop (:func:`stack_rows`), the
+atomic counter by which threads take a loop's items in turn (:func:`claim`) and the size
+below which a memory-bound loop runs on one thread (:func:`runs_serial`).
 """
 
 import functools

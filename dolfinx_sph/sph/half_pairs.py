@@ -10,9 +10,9 @@ round-off exactly as in the gather form.
 Threads: the query particles are cut into contiguous chunks with about equal pair counts
 (:func:`chunk_bounds`, :data:`CHUNKS_PER_THREAD` per thread, which the threads claim in
 turn); each chunk scatters into rows of its own, and a last parallel loop sums the chunks
-per particle. No two threads write the same entry, and
-the result depends on the number of chunks only through the order of a few round-off
-sums. A chunk's rows are only those its pairs reach (:class:`ChunkLayout`): its own
+per particle. No two threads write the same entry, and the result depends on the number
+of chunks only through the order of a few round-off sums (not on which thread took a
+chunk). A chunk's rows are only those its pairs reach (:class:`ChunkLayout`): its own
 particles and the owned neighbours after them (``j > i``), about one cell layer on, and
 one row that takes every ghost's contribution. Those are dropped: the ghost's owner
 evaluates the same pair. The buffers and the work of zeroing and summing them so grow
