@@ -7,7 +7,7 @@ See docs/architecture.md, "The material-point contract". The caller has already 
 import numpy as np
 from numba import njit, prange
 
-from .._jit import parallel_and_serial
+from .._jit import claim, parallel_and_serial
 from .eos import eos_pressure_sound_speed
 from .failure import jc_failure_strain
 from .layout import (FAILURE_JOHNSON_COOK, FAILURE_NONE, J2_H, J2_Y0, JC_A, JC_B, JC_C,
@@ -114,13 +114,21 @@ def _update_points(params, kinds, mat, L, dt, rho, e, S, p, c, eps_p, T, damage,
     """
     n = mat.shape[0]
     nchunk = (n + CHUNK - 1) // CHUNK
-    for ch in prange(nchunk):
-        Q = np.empty((3, 3))
-        Dd = np.empty((3, 3))
-        St = np.empty((3, 3))
-        for i in range(ch * CHUNK, min(n, (ch + 1) * CHUNK)):
-            update_point(params, kinds, i, L, dt, rho, e, S, p, c, eps_p, T, damage, burn,
-                          mat, Q, Dd, St)
+    # the threads claim the chunks in turn (the first iteration each thread runs takes
+    # them until none is left): the plastic points near an impact cost more than the
+    # elastic ones, and a static split would give them all to one thread
+    claimed = np.zeros(1, dtype=np.int64)
+    for _ in prange(nchunk):
+        ch = claim(claimed, 0)
+        if ch < nchunk:
+            Q = np.empty((3, 3))
+            Dd = np.empty((3, 3))
+            St = np.empty((3, 3))
+            while ch < nchunk:
+                for i in range(ch * CHUNK, min(n, (ch + 1) * CHUNK)):
+                    update_point(params, kinds, i, L, dt, rho, e, S, p, c, eps_p, T, damage,
+                                 burn, mat, Q, Dd, St)
+                ch = claim(claimed, 0)
 
 
 # cached: the whole material library inlined takes seconds to compile, which every
