@@ -32,6 +32,7 @@ from numba import prange
 from .._jit import VECTOR_LOOP, claim, specialisation, stack_rows
 from .equations import _SUPPORT2, _matvec, _pair_terms, _stress_factor, _sym_matvec, _upper
 from .kernels import build_tag, kernel_norm, shape
+from .neighbours import _coordinates
 
 
 def chunk_bounds(offsets, n_chunks):
@@ -269,12 +270,8 @@ def force_kernel(kind, dim, viscous, stress_exponent, conduction, xsph):
                 row0 = base[t] - bounds[t]  # particle j's row: row0 + min(j, top)
                 for i in range(bounds[t], bounds[t + 1]):
                     mi = m[i]
-                    xi0 = x[i, 0]
-                    xi1 = x[i, 1] if dim >= 2 else 0.0
-                    xi2 = x[i, 2] if dim == 3 else 0.0
-                    vi0 = v[i, 0]
-                    vi1 = v[i, 1] if dim >= 2 else 0.0
-                    vi2 = v[i, 2] if dim == 3 else 0.0
+                    xi0, xi1, xi2 = _coordinates(x, i, dim)
+                    vi0, vi1, vi2 = _coordinates(v, i, dim)
                     hi = h[i]
                     ci = c[i]
                     rhoi = rho[i]
@@ -458,15 +455,9 @@ def material_kernel(kind, dim, do_work, full_L, viscous_work, stress_exponent, v
                     mi = m[i]
                     rhoi = rho[i]
                     vol_i = vol[i]
-                    xi0 = x[i, 0]
-                    xi1 = x[i, 1] if dim >= 2 else 0.0
-                    xi2 = x[i, 2] if dim == 3 else 0.0
-                    vi0 = v[i, 0]
-                    vi1 = v[i, 1] if dim >= 2 else 0.0
-                    vi2 = v[i, 2] if dim == 3 else 0.0
-                    voi0 = vo[i, 0]
-                    voi1 = vo[i, 1] if dim >= 2 else 0.0
-                    voi2 = vo[i, 2] if dim == 3 else 0.0
+                    xi0, xi1, xi2 = _coordinates(x, i, dim)
+                    vi0, vi1, vi2 = _coordinates(v, i, dim)
+                    voi0, voi1, voi2 = _coordinates(vo, i, dim)
                     hi = h[i]
                     ci = c[i]
                     # G = sum_j (m_j/rho_j) F (v_j - v_i) (x) x_ij
