@@ -420,8 +420,8 @@ def material_kernel(kind, dim, do_work, full_L, viscous_work, stress_exponent, v
 
     Returns:
         The njit pass; its arguments are numba's thread count, then those of
-        :func:`material_pass` from ``offsets``, with the layout's arrays, the volumes m / rho, the rate rows and the record's
-        arrays.
+        :func:`material_pass` from ``offsets``, with the layout's arrays, the volumes
+        m / rho, the rate rows and the record's arrays.
     """
     use_R = stress_exponent > 0  # the artificial stress's work, as in force_kernel
     work_at, grad_at = rate_columns(dim)
