@@ -7,7 +7,7 @@ See docs/architecture.md, "The material-point contract". The caller has already 
 import numpy as np
 from numba import njit, prange
 
-from .._jit import claim, parallel_and_serial
+from .._jit import claim
 from .eos import eos_pressure_sound_speed
 from .failure import jc_failure_strain
 from .layout import (FAILURE_JOHNSON_COOK, FAILURE_NONE, J2_H, J2_Y0, JC_A, JC_B, JC_C,
@@ -121,17 +121,43 @@ def _update_points(params, kinds, mat, L, dt, rho, e, S, p, c, eps_p, T, damage,
     for _ in prange(nchunk):
         ch = claim(claimed, 0)
         if ch < nchunk:
-            Q = np.empty((3, 3))
-            Dd = np.empty((3, 3))
-            St = np.empty((3, 3))
+            Q, Dd, St = _scratch()
             while ch < nchunk:
-                for i in range(ch * CHUNK, min(n, (ch + 1) * CHUNK)):
-                    update_point(params, kinds, i, L, dt, rho, e, S, p, c, eps_p, T, damage,
-                                 burn, mat, Q, Dd, St)
+                _update_range(ch * CHUNK, min(n, (ch + 1) * CHUNK), params, kinds, mat, L, dt,
+                              rho, e, S, p, c, eps_p, T, damage, burn, Q, Dd, St)
                 ch = claim(claimed, 0)
+
+
+@njit(cache=True)
+def update_points_serial(params, kinds, mat, L, dt, rho, e, S, p, c, eps_p, T, damage, burn):
+    """:func:`update_points` on the calling thread (same arguments, same bits)."""
+    Q, Dd, St = _scratch()
+    _update_range(0, mat.shape[0], params, kinds, mat, L, dt, rho, e, S, p, c, eps_p, T,
+                  damage, burn, Q, Dd, St)
+
+
+@njit(inline="always")
+def _scratch():
+    """The 3x3 work arrays of :func:`update_point`: rotation, D', trial stress."""
+    return np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
+
+
+@njit(cache=True)
+def _update_range(start, stop, params, kinds, mat, L, dt, rho, e, S, p, c, eps_p, T, damage,
+                  burn, Q, Dd, St):
+    """:func:`update_point` for the points start <= i < stop.
+
+    A function of its own, with the work arrays passed in: the same loop compiled in a
+    function that allocated them itself ran 4x slower (3.0-3.9 ms for the rings' 17 600
+    elastic points against 0.75-0.9 ms, one thread, numba 0.56; why, is not known). The
+    parallel build, whose loop body numba outlines, was never slowed.
+    """
+    for i in range(start, stop):
+        update_point(params, kinds, i, L, dt, rho, e, S, p, c, eps_p, T, damage, burn, mat,
+                     Q, Dd, St)
 
 
 # cached: the whole material library inlined takes seconds to compile, which every
 # process paid at its first step (the quick 2-D seed impact's matching run: 16.9 s of
 # steps, 3.0 s cached; docs/materials.md)
-update_points, update_points_serial = parallel_and_serial(_update_points)
+update_points = njit(parallel=True, cache=True)(_update_points)
