@@ -8,7 +8,9 @@ in rounds, each a block of every case at every thread count, and each reports it
 fastest block; the two-thread speed-up and the cost per particle-step of the largest
 block over the 1e4 block are printed from the fastest blocks and as the median over the
 rounds of the ratio within a round (the blocks of one round seconds apart: the speed
-of a shared VM drifts over minutes). Under mpirun it
+of a shared VM drifts over minutes). Beside each block, an ideal parallel loop (independent
+arithmetic, no memory traffic) measures the two-thread speed-up the cores give at that
+moment; the cases' speed-ups are also printed over it. Under mpirun it
 measures the distributed solver instead (one thread per rank, wall time of the slowest
 rank, ghost traffic and migration included).
 
@@ -28,6 +30,7 @@ import numpy as np
 
 from mpi4py import MPI
 
+from dolfinx_sph._jit import chunk_range, chunks_for, claim
 from dolfinx_sph.parallel.sph_step import DistributedSPH
 from dolfinx_sph.sph import SPHSolver, box
 from dolfinx_sph.sph.problems import elastic_table, rubber_rings
@@ -67,6 +70,40 @@ WARM_UP = 30
 
 #: Neighbour-list builds timed on their own per case; the fastest is reported.
 BUILDS = 5
+
+
+#: Items and arithmetic steps of the ideal parallel loop (:func:`_ideal_loop`): about 10 ms
+#: on one thread of the 2-core VM, and its data (0.8 MB) in the caches.
+IDEAL_ITEMS = 100_000
+IDEAL_CHAIN = 64
+
+
+@numba.njit(parallel=True, cache=True)
+def _ideal_loop(threads, n_chunks, x, out):
+    """Independent arithmetic on each item, in claimed chunks: no shared data, no memory
+    traffic past the caches, so its two-thread speed-up is what the cores give now."""
+    n = x.shape[0]
+    claimed = np.zeros(1, dtype=np.int64)
+    for _thread in numba.prange(min(threads, n_chunks)):
+        while True:
+            chunk = claim(claimed, 0)
+            if chunk >= n_chunks:
+                break
+            start, stop = chunk_range(chunk, n, n_chunks)
+            for i in range(start, stop):
+                a = x[i]
+                total = 0.0
+                for _ in range(IDEAL_CHAIN):
+                    a = a * 0.999 + 0.001
+                    total += a * a
+                out[i] = total
+
+
+def _time_ideal(threads, x, out):
+    """Seconds of one :func:`_ideal_loop` on `threads` threads (numba's count set)."""
+    t0 = time.perf_counter()
+    _ideal_loop(threads, chunks_for(threads), x, out)
+    return time.perf_counter() - t0
 
 
 def _time_block(solver, dt, steps):
@@ -138,11 +175,16 @@ def measure(cases, threads, steps, repeats):
         for _ in range(WARM_UP):
             solver.step(dt)
         runs.append((name, solver, dt, {count: [] for count in threads}))
+    x = np.random.default_rng(0).random(IDEAL_ITEMS)
+    out = np.empty_like(x)
+    _ideal_loop(max(threads), chunks_for(max(threads)), x, out)  # compile
+    ideal = {count: [] for count in threads}
     for _ in range(repeats):
         for _, solver, dt, blocks in runs:
             for count in threads:
                 numba.set_num_threads(count)
                 blocks[count].append(_time_block(solver, dt, steps))
+                ideal[count].append(min(_time_ideal(count, x, out) for _ in range(5)))
     results, rounds = [], {}
     for name, solver, _, blocks in runs:
         for count in threads:
@@ -151,6 +193,8 @@ def measure(cases, threads, steps, repeats):
             rounds[name, count] = [_amortised_step(b, steps, upkeep[0]) for b in blocks[count]]
             best = min(blocks[count], key=lambda b: b[0])
             results.append(_figures(name, solver, count, steps, best, upkeep))
+    for count in threads:
+        rounds["ideal", count] = ideal[count]
     return results, rounds
 
 
@@ -264,8 +308,16 @@ def main():
             two = [r for r in results if r["case"] == name and r["threads"] == 2][0]
             summary[f"{name}_speedup_2_threads"] = (two["particle_steps_per_s_amortised"]
                                                     / one["particle_steps_per_s_amortised"])
-            summary[f"{name}_speedup_2_threads_round_median"] = float(np.median(
-                np.divide(rounds[name, 1], rounds[name, 2])))
+            speedups = np.divide(rounds[name, 1], rounds[name, 2])
+            summary[f"{name}_speedup_2_threads_round_median"] = float(np.median(speedups))
+            # against what the two cores gave at that moment (the ideal loop beside the
+            # case's blocks, one per case and round)
+            ideal = np.divide(rounds["ideal", 1], rounds["ideal", 2])[
+                [k for k, (case, _) in enumerate(cases) if case == name][0]::len(cases)]
+            summary[f"{name}_speedup_over_ideal_round_median"] = float(
+                np.median(speedups / ideal))
+        summary["ideal_speedup_2_threads_round_median"] = float(np.median(
+            np.divide(rounds["ideal", 1], rounds["ideal", 2])))
     small, large = "block1e4", "block1e6" if "block1e6" in chosen else "block1e5"
     if small in chosen and large in chosen:
         for count in args.threads:

@@ -11,17 +11,20 @@ after its constants, and so is each of the two builds of a function with and wit
 threads, whose cache files would otherwise be one (numba issue 6845).
 
 It also holds the pieces that let LLVM vectorise a pair loop (:func:`stack_rows`), the
-atomic counter by which threads take a loop's items in turn (:func:`claim`) and the size
-below which a memory-bound loop runs on one thread (:func:`runs_serial`).
+atomic counter by which threads take a loop's items in turn (:func:`claim`, :func:`chunks_for`)
+and the size below which a memory-bound loop runs on one thread (:func:`runs_serial`).
 """
 
 import functools
+import os
 import types
 
 from numba import carray, njit
 from numba import types as nbtypes
 from numba.core import cgutils
 from numba.extending import intrinsic
+
+from ._threads import threads_spin
 
 #: numba options of a pair loop that LLVM may vectorise: sums reassociated (its
 #: reductions), products fused, and divisions that do not test for zero (a test is a
@@ -98,19 +101,46 @@ def specialisation(tag, **options):
     return build
 
 
+#: Chunks of a parallel loop per thread when there are several: the threads claim them in
+#: turn (:func:`claim`), so a thread slowed by other work on its core does fewer. On this
+#: 2-core VM one of two busy cores ran 1.5-1.6x slower than the other for minutes at a
+#: time (a throw-away FMA loop), which a chunk per thread turns into the whole loop's time.
+CHUNKS_PER_THREAD = 4
+
+
+def chunks_for(threads):
+    """Chunks of a claimed loop for ``threads`` threads: one for one thread, else
+    :data:`CHUNKS_PER_THREAD` each."""
+    return 1 if threads <= 1 else CHUNKS_PER_THREAD * threads
+
+
+@njit(inline="always")
+def chunk_range(chunk, n, n_chunks):
+    """(start, stop) of chunk ``chunk`` of ``n_chunks`` about equal parts of range(n)."""
+    return chunk * n // n_chunks, (chunk + 1) * n // n_chunks
+
+
 #: Below this many values (points x components) a memory-bound loop over points runs on
-#: one thread. Waking numba's sleeping threads for a parallel region (``_threads``) costs
-#: 50-100 us on the 2-core VM of docs/sph.md, the time such a loop takes for about 1e5
-#: values there: the kick-drift of the 2-D rings' 17 600 particles took 116 us on two
-#: threads and 54-59 us on one, of 60 000 3-D particles 293-299 against 269-272 us, of
-#: 200 000 3-D particles 844-872 against 1024-1352 us.
-SERIAL_VALUES = 150_000
+#: one thread, while numba's threads spin between parallel regions (the default,
+#: :mod:`._threads`): the rings' kick-drift, 2 values a point, took 7.0 / 8.1 us on two
+#: threads / one at 1 000 points, 10.0 / 14.3 at 2 000, 58 / 62 at 17 594 (medians, a
+#: parallel region just before, 2026-12-25).
+SERIAL_VALUES_SPINNING = 2_000
+
+#: The same while the threads sleep at once (``OMP_WAIT_POLICY=PASSIVE`` chosen by the
+#: user): a wake-up costs 50-100 us on the 2-core VM of docs/sph.md, the time such a loop
+#: takes for about 1e5 values. The kick-drift of the rings' 17 600 particles took 116 us
+#: on two threads and 54-59 us on one, of 60 000 3-D particles 293-299 against 269-272 us,
+#: of 200 000 3-D particles 844-872 against 1024-1352 us.
+SERIAL_VALUES_SLEEPING = 150_000
 
 
 def runs_serial(n_points, width):
     """True when a memory-bound loop over n_points points of width values each is faster
-    on one thread (:data:`SERIAL_VALUES`)."""
-    return n_points * width < SERIAL_VALUES
+    on one thread (:data:`SERIAL_VALUES_SPINNING`, or :data:`SERIAL_VALUES_SLEEPING` where
+    the threads sleep at once)."""
+    limit = SERIAL_VALUES_SPINNING if threads_spin(os.environ) else SERIAL_VALUES_SLEEPING
+    return n_points * width < limit
 
 
 def parallel_and_serial(func):

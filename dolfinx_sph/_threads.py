@@ -38,6 +38,18 @@ def wait_policy(environ):
     return environ
 
 
+def threads_spin(environ):
+    """True when libgomp's threads, as ``environ`` sets them, spin a while at a barrier
+    before they sleep (unless ``OMP_WAIT_POLICY=PASSIVE`` without a ``GOMP_SPINCOUNT``
+    above 0): a parallel region soon after another then starts in microseconds."""
+    if environ.get("OMP_WAIT_POLICY", "").strip().upper() != "PASSIVE":
+        return True
+    try:
+        return int(environ.get("GOMP_SPINCOUNT", "0")) > 0
+    except ValueError:  # libgomp's suffixed or "infinite" forms: spinning
+        return True
+
+
 # before numba loads its threading layer (at the first parallel kernel)
 wait_policy(os.environ)
 

@@ -143,7 +143,7 @@ def test_results_do_not_depend_on_which_thread_takes_a_chunk():
             numba.set_num_threads(threads)
             buffers = half_pairs.ScatterBuffers.for_pass(None, hoff, hind, nq, 3, True, True,
                                                          True, n_chunks=MANY_CHUNKS)
-            record = half_pairs.PairRecord(hind.shape[0], nq, True)
+            record = half_pairs.PairRecord(hind.shape[0], nq, True, x.shape[0])
             forces = [np.zeros((nq, 3)), np.zeros(nq), np.zeros((nq, 3))]
             half_pairs.force_pass(0, 3, nq, hoff, hind, x, vo, m, rho, h, c, P, R, e, p,
                                   *options, *forces, buffers=buffers, record=record)
@@ -164,11 +164,18 @@ def test_buffers_laid_out_for_another_list_are_refused():
     hoff, hind = upper_pairs(off, ind, nq)
     noff, nind = pairs_within(hoff, hind, nq, x, h, skin=0.0)
     buffers = half_pairs.ScatterBuffers.for_pass(None, hoff, hind, nq, 2, True, True, True)
-    record = half_pairs.PairRecord(hind.shape[0], nq, True)
+    record = half_pairs.PairRecord(hind.shape[0], nq, True, x.shape[0])
     out = [np.zeros((nq, 2)), np.zeros(nq), np.zeros((nq, 2))]
     with pytest.raises(ValueError, match="laid out for another list"):
         half_pairs.force_pass(0, 2, nq, noff, nind, x, vo, m, rho, h, c, P, R, e, p,
                               *TERMS["every term"][0], *out, buffers=buffers, record=record)
+
+
+def test_a_record_refuses_more_particles_than_its_indices_hold():
+    """The record's int32 neighbours hold 2^31 - 1 particles; more is refused at once."""
+    assert half_pairs.PairRecord(4, 2, True, 2**31 - 1).j.dtype == np.int32
+    with pytest.raises(ValueError, match="2147483648 particles on one rank .* more MPI"):
+        half_pairs.PairRecord(4, 2, True, 2**31)
 
 
 def _compare(dim, options, full_L, *, n_chunks=None):
@@ -180,7 +187,8 @@ def _compare(dim, options, full_L, *, n_chunks=None):
                          x, vo, m, rho, h, c, P, R, e, p, *options, *gather, False, False)
     buffers = half_pairs.ScatterBuffers.for_pass(None, hoff, hind, nq, dim, True, True, True,
                                                  n_chunks=n_chunks)
-    record = half_pairs.PairRecord(hind.shape[0], nq, alpha > 0.0 or beta > 0.0)
+    record = half_pairs.PairRecord(hind.shape[0], nq, alpha > 0.0 or beta > 0.0,
+                                   x.shape[0])
     scatter = [np.zeros((nq, dim)), np.zeros(nq), np.zeros((nq, dim))]
     half_pairs.force_pass(0, dim, nq, hoff, hind, x, vo, m, rho, h, c, P, R, e, p, *options,
                           *scatter, buffers=buffers, record=record)

@@ -232,3 +232,36 @@ def test_verlet_list_ignores_a_common_motion():
     closing[300:, 2] -= 0.1 * skin
     assert vl.update(closing, h, 600)
     assert _holds_every_pair(vl, closing, h)
+
+
+@pytest.mark.parametrize("dim", [1, 2, 3])
+def test_drift_bound_in_claimed_chunks_equals_numpy(dim):
+    """The drift bound min(2 max|u|, diagonal of the box around all u) plus the support's
+    growth, against numpy, for the one-thread build and the threaded one in 1 to 37
+    chunks (each a chunk's share: more chunks than points leaves some empty)."""
+    import numba
+    rng = np.random.default_rng(11)
+    n = 301
+    x_ref = rng.random((n, dim))
+    u = 1e-3 * rng.standard_normal((n, dim)) + 0.2  # a common motion and a spread
+    h_ref = np.full(n, 0.05)
+    h = h_ref * (1.0 + 0.01 * rng.random(n))
+    x = x_ref + u
+    u = x - x_ref
+    box = np.ptp(u, axis=0)
+    diagonal = np.sqrt(box @ box)
+    assert diagonal < 2.0 * np.linalg.norm(u, axis=1).max()  # the common motion is out
+    expected = neighbours._drift_bound_serial(1, 1, x, x_ref, h, h_ref, n)
+    assert expected == (pytest.approx(diagonal, rel=1e-15), np.max(h - h_ref))
+    for threads in range(1, numba.get_num_threads() + 1):
+        for n_chunks in (1, 7, 37, n + 5):
+            got = neighbours._drift_bound_threads(threads, n_chunks, x, x_ref, h, h_ref, n)
+            assert got == expected, (threads, n_chunks)
+    assert neighbours._drift(x, x_ref, h, h_ref) == expected[0] + SUPPORT * expected[1]
+    # a translation alone: 2 max|u| is the larger bound, the box's diagonal 0
+    assert neighbours._drift_bound_threads(2, 5, x_ref + 0.3, x_ref, h_ref, h_ref, n) == \
+        (pytest.approx(0.0, abs=1e-15), 0.0)
+    # no points: no drift
+    empty = np.zeros((0, dim))
+    assert neighbours._drift_bound_threads(2, 4, empty, empty, np.zeros(0), np.zeros(0),
+                                           0) == (0.0, 0.0)

@@ -89,6 +89,38 @@ def test_time_step_is_the_smaller_bound_and_nan_states_are_refused():
         solver.stable_dt()
 
 
+def test_time_step_bounds_in_claimed_chunks_equal_one_pass():
+    """The threaded stable-step bounds (1 to 37 chunks, more than the points) equal the
+    one-thread pass bit for bit, and a NaN speed in any chunk makes the speed bound NaN."""
+    import numba
+    from dolfinx_sph.sph import solver as solver_module
+    rng = np.random.default_rng(2)
+    n = 211
+    h = 1e-3 * (1.0 + rng.random(n))
+    c = 5e3 * (1.0 + rng.random(n))
+    rho = 2.7e3 * (1.0 + 0.1 * rng.random(n))
+    v = 100.0 * rng.standard_normal((n, 3))
+    acc = 1e6 * rng.standard_normal((n, 3))
+    acc[::3] = 0.0  # no acceleration bound from these
+    mat = (np.arange(n) % 2).astype(np.int32)
+    shear = np.array([26e9, 80e9])
+    args = (n, h, c, rho, v, acc, mat, shear)
+    cl = np.sqrt(c ** 2 + 4.0 * shear[mat] / (3.0 * rho))
+    moving = np.linalg.norm(acc, axis=1) > 0.0
+    expected = solver_module._stable_step_serial(1, 1, *args)
+    assert expected[0] == pytest.approx(np.min(h / (cl + np.linalg.norm(v, axis=1))),
+                                        rel=1e-15)
+    assert expected[1] == pytest.approx(np.min(np.sqrt(h / np.linalg.norm(acc, axis=1))
+                                               [moving]), rel=1e-15)
+    for threads in range(1, numba.get_num_threads() + 1):
+        for n_chunks in (1, 7, 37, n + 3):
+            assert solver_module._stable_step_threads(threads, n_chunks, *args) == expected
+    v[n - 2, 1] = np.nan  # in the last chunk
+    for n_chunks in (1, 7, n + 3):
+        speed, _ = solver_module._stable_step_threads(numba.get_num_threads(), n_chunks, *args)
+        assert np.isnan(speed)
+
+
 def test_source_particles_get_exact_reaction():
     """Half of a block given as sources: forces on owned + reactions on sources sum to 0."""
     setup = two_blocks_2d(n=8, gap_dx=0.0)

@@ -8,8 +8,8 @@ added to one particle and subtracted from the other, so total momentum is conser
 round-off exactly as in the gather form.
 
 Threads: the query particles are cut into contiguous chunks with about equal pair counts
-(:func:`chunk_bounds`, :data:`CHUNKS_PER_THREAD` per thread, which the threads claim in
-turn); each chunk scatters into rows of its own, and a last parallel loop sums the chunks
+(:func:`chunk_bounds`, :data:`dolfinx_sph._jit.CHUNKS_PER_THREAD` per thread, which the
+threads claim in turn); each chunk scatters into rows of its own, and a last parallel loop sums the chunks
 per particle. No two threads write the same entry, and the result depends on the number
 of chunks only through the order of a few round-off sums (not on which thread took a
 chunk). A chunk's rows are only those its pairs reach (:class:`ChunkLayout`): its own
@@ -29,7 +29,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from .._jit import VECTOR_LOOP, claim, specialisation, stack_rows
+from .._jit import VECTOR_LOOP, chunks_for, claim, specialisation, stack_rows
 from .equations import _SUPPORT2, _matvec, _pair_terms, _stress_factor, _sym_matvec, _upper
 from .kernels import build_tag, kernel_norm, shape
 from .neighbours import _coordinates
@@ -44,20 +44,35 @@ def chunk_bounds(offsets, n_chunks):
     return bounds
 
 
+#: Type of the neighbour indices of :class:`PairRecord`.
+RECORD_INDEX = np.int32
+
+
 class PairRecord:
     """The pairs inside the support of one CSR list with their F_ij and Pi_ij, recorded
     by :func:`force_pass` over a half list so that :func:`material_pass` at the same
     positions skips the skin, the kernel and the viscosity.
+
+    The neighbours are int32 (:data:`RECORD_INDEX`): the record is written and read once
+    a step and streams through the caches, and 20 bytes a pair instead of 24 made a step
+    3-6 % faster (rings, 1e5 block; one and two threads, throw-away script, 2026-12-25).
 
     Args:
         n_slots: length of the list's ``indices`` (or more: a list filtered from a longer
             one uses the first slots).
         n_query: number of query particles of the list.
         viscous: keep Pi_ij (the artificial viscosity is on).
+        n_points: the particles the list's indices run over (owned and ghosts).
+
+    Raises:
+        ValueError: n_points does not fit the record's index type.
     """
 
-    def __init__(self, n_slots, n_query, viscous):
-        self.j = np.empty(n_slots, dtype=np.int64)
+    def __init__(self, n_slots, n_query, viscous, n_points):
+        if n_points > np.iinfo(RECORD_INDEX).max:
+            raise ValueError(f"PairRecord: {n_points} particles on one rank is more than "
+                             f"{np.iinfo(RECORD_INDEX).max}; run on more MPI ranks")
+        self.j = np.empty(n_slots, dtype=RECORD_INDEX)
         self.F = np.empty(n_slots)
         self.Pi = np.empty(n_slots if viscous else 0)
         self.count = np.zeros(n_query, dtype=np.int64)
@@ -72,7 +87,7 @@ class PairRecord:
 
 
 #: Record arguments of a material pass that evaluates its list (no record to read).
-_NO_RECORD = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0),
+_NO_RECORD = (np.zeros(0, dtype=RECORD_INDEX), np.zeros(0), np.zeros(0),
               np.zeros(0, dtype=np.int64))
 
 
@@ -120,7 +135,7 @@ class ChunkLayout:
     Args:
         offsets, indices: the half list (:func:`.neighbours.upper_pairs`).
         n_query: its query (owned) particles.
-        n_chunks: chunks (:func:`chunks_for`).
+        n_chunks: chunks (:func:`dolfinx_sph._jit.chunks_for`).
     """
 
     def __init__(self, offsets, indices, n_query, n_chunks):
@@ -139,20 +154,6 @@ class ChunkLayout:
 
     def fits(self, indices, n_chunks):
         return self.indices is indices and self.tops.shape[0] == n_chunks
-
-
-#: Chunks of a half list per thread when there are several: the threads claim them in turn
-#: (:func:`dolfinx_sph._jit.claim`), so a thread slowed by other work on its core does
-#: fewer. On this 2-core VM one of two busy cores ran 1.5-1.6x slower than the other for
-#: minutes at a time (a throw-away FMA loop), which a chunk per thread turns into the
-#: whole pass's time.
-CHUNKS_PER_THREAD = 4
-
-
-def chunks_for(threads):
-    """Chunks of a half list for ``threads`` threads: one for one thread, else
-    :data:`CHUNKS_PER_THREAD` each."""
-    return 1 if threads <= 1 else CHUNKS_PER_THREAD * threads
 
 
 class ScatterBuffers:
@@ -182,7 +183,7 @@ class ScatterBuffers:
                  n_chunks=None):
         """``buffers`` (new ones if None or of other terms) laid out for the half list
         (offsets, indices) over n_query particles in n_chunks chunks (default:
-        :func:`chunks_for` numba's threads)."""
+        :func:`dolfinx_sph._jit.chunks_for` numba's threads)."""
         if buffers is None or buffers.key != (dim, conduction, xsph, strength):
             buffers = ScatterBuffers(dim, conduction, xsph, strength)
         n_chunks = chunks_for(numba.get_num_threads()) if n_chunks is None else int(n_chunks)

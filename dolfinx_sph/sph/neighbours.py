@@ -34,7 +34,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from .._jit import parallel_and_serial
+from .._jit import chunk_range, chunks_for, claim, parallel_and_serial, runs_serial
 from .kernels import SUPPORT
 
 #: Largest number of cells along all axes together for which int64 cell keys are used.
@@ -77,14 +77,21 @@ def widen(x, i, dim, lo0, lo1, lo2, hi0, hi1, hi2):
     """The box (lo0, lo1, lo2), (hi0, hi1, hi2) widened to hold point i of x, as the six
     bounds. Box passes keep their bounds in locals: written to arrays at every point,
     which the compiler must assume alias x, a pass took 3 ns a point."""
-    lo0 = min(lo0, x[i, 0])
-    hi0 = max(hi0, x[i, 0])
+    p0, p1, p2 = _coordinates(x, i, dim)
+    return widen_to(dim, p0, p1, p2, lo0, lo1, lo2, hi0, hi1, hi2)
+
+
+@njit(inline="always")
+def widen_to(dim, p0, p1, p2, lo0, lo1, lo2, hi0, hi1, hi2):
+    """:func:`widen` for the point (p0, p1, p2)."""
+    lo0 = min(lo0, p0)
+    hi0 = max(hi0, p0)
     if dim >= 2:
-        lo1 = min(lo1, x[i, 1])
-        hi1 = max(hi1, x[i, 1])
+        lo1 = min(lo1, p1)
+        hi1 = max(hi1, p1)
     if dim == 3:
-        lo2 = min(lo2, x[i, 2])
-        hi2 = max(hi2, x[i, 2])
+        lo2 = min(lo2, p2)
+        hi2 = max(hi2, p2)
     return lo0, lo1, lo2, hi0, hi1, hi2
 
 
@@ -632,10 +639,10 @@ def pairs_within(offsets, indices, n_query, x, h, *, skin):
     return kept_offsets, kept[:-1]
 
 
-@njit(cache=True)
-def _drift_bound(x, x_ref, h, h_ref, n):
+def _drift_bound_form(threads, n_chunks, x, x_ref, h, h_ref, n):
     """A bound on how much any pair's distance changed since the reference positions,
-    and the largest h increase (serial: memory bound).
+    and the largest h increase, over the first n points (memory bound: in n_chunks
+    claimed chunks, exact whichever thread takes which, as maxima and minima are).
 
     A pair's distance changes by at most |u_i - u_j|, u the displacements. Two bounds of
     that hold for every pair: 2 max|u|, and the diagonal of the box around all u
@@ -644,23 +651,48 @@ def _drift_bound(x, x_ref, h, h_ref, n):
     moving half as far against the box's centre); the smaller of the two is returned.
     """
     dim = x.shape[1]
+    # per chunk: max |u|^2, max h growth, the box's lower corner (2-4), its upper one (5-7)
+    partial = np.empty((n_chunks, 8))
+    claimed = np.zeros(1, dtype=np.int64)
+    for _thread in prange(min(threads, n_chunks)):
+        while True:
+            chunk = claim(claimed, 0)
+            if chunk >= n_chunks:
+                break
+            dmax = 0.0
+            gmax = 0.0
+            lo0 = lo1 = lo2 = np.inf
+            hi0 = hi1 = hi2 = -np.inf
+            start, stop = chunk_range(chunk, n, n_chunks)
+            for i in range(start, stop):
+                d0 = x[i, 0] - x_ref[i, 0]
+                d1 = x[i, 1] - x_ref[i, 1] if dim >= 2 else 0.0
+                d2 = x[i, 2] - x_ref[i, 2] if dim == 3 else 0.0
+                dmax = max(dmax, d0 * d0 + d1 * d1 + d2 * d2)
+                gmax = max(gmax, h[i] - h_ref[i])
+                lo0, lo1, lo2, hi0, hi1, hi2 = widen_to(dim, d0, d1, d2, lo0, lo1, lo2, hi0,
+                                                        hi1, hi2)
+            partial[chunk, 0] = dmax
+            partial[chunk, 1] = gmax
+            for a, bound in enumerate((lo0, lo1, lo2, hi0, hi1, hi2)):
+                partial[chunk, 2 + a] = bound
     dmax = 0.0
     gmax = 0.0
-    lo = np.full(dim, np.inf)
-    hi = np.full(dim, -np.inf)
-    for i in range(n):
-        d2 = 0.0
-        for a in range(dim):
-            d = x[i, a] - x_ref[i, a]
-            d2 += d * d
-            lo[a] = min(lo[a], d)
-            hi[a] = max(hi[a], d)
-        dmax = max(dmax, d2)
-        gmax = max(gmax, h[i] - h_ref[i])
     diagonal = 0.0  # (inf with no points; the first bound is then 0)
     for a in range(dim):
-        diagonal += (hi[a] - lo[a]) ** 2
+        low = np.inf
+        high = -np.inf
+        for chunk in range(n_chunks):
+            low = min(low, partial[chunk, 2 + a])
+            high = max(high, partial[chunk, 5 + a])
+        diagonal += (high - low) ** 2
+    for chunk in range(n_chunks):
+        dmax = max(dmax, partial[chunk, 0])
+        gmax = max(gmax, partial[chunk, 1])
     return min(2.0 * math.sqrt(dmax), math.sqrt(diagonal)), gmax
+
+
+_drift_bound_threads, _drift_bound_serial = parallel_and_serial(_drift_bound_form)
 
 
 #: The half list gets the skin that the particles' drift uses up in about this many steps
@@ -777,7 +809,7 @@ class VerletList:
 
     def drift(self, x, h):
         """How far the full list is into its skin (m): a bound on any pair's change of
-        distance since the build (:func:`_drift_bound`) plus the support's growth with h.
+        distance since the build (:func:`_drift_bound_form`) plus the support's growth with h.
         The list holds every pair while this is at most :attr:`skin`."""
         return _drift(x, self._x_ref, h, self._h_ref)
 
@@ -820,6 +852,12 @@ class VerletList:
 
 
 def _drift(x, x_ref, h, h_ref):
-    """:func:`_drift_bound` against a reference, with the support's growth (m)."""
-    moved, grown = _drift_bound(x, x_ref, h, h_ref, x.shape[0])
+    """:func:`_drift_bound_form` against a reference, with the support's growth (m)."""
+    n = x.shape[0]
+    if runs_serial(n, x.shape[1]):
+        moved, grown = _drift_bound_serial(1, 1, x, x_ref, h, h_ref, n)
+    else:
+        threads = numba.get_num_threads()
+        moved, grown = _drift_bound_threads(threads, chunks_for(threads), x, x_ref, h, h_ref,
+                                            n)
     return moved + SUPPORT * grown

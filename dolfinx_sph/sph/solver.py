@@ -22,10 +22,11 @@ import math
 import time
 from typing import NamedTuple
 
+import numba
 import numpy as np
 from numba import njit, prange
 
-from .._jit import parallel_and_serial, runs_serial
+from .._jit import chunk_range, chunks_for, claim, parallel_and_serial, runs_serial
 from ..materials import eos_update, update_points
 from ..materials.layout import KIND_STRENGTH, P_G, P_RHO0, STRENGTH_NONE
 from . import half_pairs
@@ -77,32 +78,63 @@ _kick_drift_threads, _kick_drift_serial = parallel_and_serial(_kick_drift_form)
 
 def kick_drift_points(n, flags, acc, xsph, use_xsph, dt_kick, dt, v, x):
     """:func:`_kick_drift_form` on numba's threads, or on one below
-    :data:`dolfinx_sph._jit.SERIAL_VALUES` values (a thread wake-up costs more)."""
+    :func:`dolfinx_sph._jit.runs_serial`'s size (a thread wake-up costs more)."""
     kick = _kick_drift_serial if runs_serial(n, x.shape[1]) else _kick_drift_threads
     kick(n, flags, acc, xsph, use_xsph, dt_kick, dt, v, x)
 
 
-@njit(cache=True)
-def stable_step_bounds(n, h, c, rho, v, acc, mat, shear):
+def _stable_step_form(threads, n_chunks, n, h, c, rho, v, acc, mat, shear):
     """(min h/(c_L + |v|), min sqrt(h/|a|) over |a| > 0) of the first n points, with
     c_L = sqrt(c^2 + 4 G/(3 rho)) and G = shear[mat]; the first is NaN when a point's
-    speeds are (one pass without temporaries: the numpy form cost 4 % of a 3-D step)."""
+    speeds are. One pass without temporaries (the numpy form cost 4 % of a 3-D step), in
+    n_chunks claimed chunks (minima: the same whichever thread takes which)."""
+    partial = np.empty((n_chunks, 2))
+    claimed = np.zeros(1, dtype=np.int64)
+    for _thread in prange(min(threads, n_chunks)):
+        while True:
+            chunk = claim(claimed, 0)
+            if chunk >= n_chunks:
+                break
+            dt_speed = np.inf
+            dt_accel = np.inf
+            start, stop = chunk_range(chunk, n, n_chunks)
+            for i in range(start, stop):
+                vv = 0.0
+                aa = 0.0
+                for a in range(v.shape[1]):
+                    vv += v[i, a] * v[i, a]
+                    aa += acc[i, a] * acc[i, a]
+                cl = math.sqrt(c[i] * c[i] + 4.0 * shear[mat[i]] / (3.0 * rho[i]))
+                step = h[i] / max(cl + math.sqrt(vv), 1e-300)
+                if step != step:
+                    dt_speed = np.nan
+                    break
+                dt_speed = min(dt_speed, step)
+                if aa > 0.0:
+                    dt_accel = min(dt_accel, math.sqrt(h[i] / math.sqrt(aa)))
+            partial[chunk, 0] = dt_speed
+            partial[chunk, 1] = dt_accel
     dt_speed = np.inf
     dt_accel = np.inf
-    for i in range(n):
-        vv = 0.0
-        aa = 0.0
-        for a in range(v.shape[1]):
-            vv += v[i, a] * v[i, a]
-            aa += acc[i, a] * acc[i, a]
-        cl = math.sqrt(c[i] * c[i] + 4.0 * shear[mat[i]] / (3.0 * rho[i]))
-        step = h[i] / max(cl + math.sqrt(vv), 1e-300)
-        if step != step:
+    for chunk in range(n_chunks):
+        if partial[chunk, 0] != partial[chunk, 0]:
             return np.nan, dt_accel
-        dt_speed = min(dt_speed, step)
-        if aa > 0.0:
-            dt_accel = min(dt_accel, math.sqrt(h[i] / math.sqrt(aa)))
+        dt_speed = min(dt_speed, partial[chunk, 0])
+        dt_accel = min(dt_accel, partial[chunk, 1])
     return dt_speed, dt_accel
+
+
+_stable_step_threads, _stable_step_serial = parallel_and_serial(_stable_step_form)
+
+
+def stable_step_bounds(n, h, c, rho, v, acc, mat, shear):
+    """:func:`_stable_step_form` on numba's threads, or on one below
+    :func:`dolfinx_sph._jit.runs_serial`'s size."""
+    if runs_serial(n, v.shape[1]):
+        return _stable_step_serial(1, 1, n, h, c, rho, v, acc, mat, shear)
+    threads = numba.get_num_threads()
+    return _stable_step_threads(threads, chunks_for(threads), n, h, c, rho, v, acc, mat,
+                                shear)
 
 
 class ArtificialStress:
@@ -603,7 +635,7 @@ class SPHSolver:
         # sized to the unfiltered half list: it serves each filter of it until a rebuild
         slots = nb.upper_indices.shape[0]
         if self._pairs is None or not self._pairs.fits(slots, ps.n_owned, viscous):
-            self._pairs = half_pairs.PairRecord(slots, ps.n_owned, viscous)
+            self._pairs = half_pairs.PairRecord(slots, ps.n_owned, viscous, ps.n)
         half_pairs.force_pass(
             self.kernel, dim, ps.n_owned, nb.half_offsets, nb.half_indices,
             ps.x, ps.v, ps.m, ps.rho, ps.h, ps.c, self._P, self._R, ps.e, ps.p,
