@@ -32,7 +32,7 @@ from numba import prange
 from .._jit import VECTOR_LOOP, chunks_for, claim, specialisation, stack_rows
 from .equations import _SUPPORT2, _matvec, _pair_terms, _stress_factor, _sym_matvec, _upper
 from .kernels import build_tag, kernel_norm, shape
-from .neighbours import _coordinates
+from .neighbours import PAIR_INDEX, _coordinates, check_pair_index
 
 
 def chunk_bounds(offsets, n_chunks):
@@ -44,18 +44,15 @@ def chunk_bounds(offsets, n_chunks):
     return bounds
 
 
-#: Type of the neighbour indices of :class:`PairRecord`.
-RECORD_INDEX = np.int32
-
-
 class PairRecord:
     """The pairs inside the support of one CSR list with their F_ij and Pi_ij, recorded
     by :func:`force_pass` over a half list so that :func:`material_pass` at the same
     positions skips the skin, the kernel and the viscosity.
 
-    The neighbours are int32 (:data:`RECORD_INDEX`): the record is written and read once
-    a step and streams through the caches, and 20 bytes a pair instead of 24 made a step
-    3-6 % faster (rings, 1e5 block; one and two threads, throw-away script, 2026-12-25).
+    The neighbours are int32 (:data:`.neighbours.PAIR_INDEX`): the record is written and
+    read once a step and streams through the caches, and 20 bytes a pair instead of 24
+    made a step 3-6 % faster (rings, 1e5 block; one and two threads, throw-away script,
+    2026-12-25).
 
     Args:
         n_slots: length of the list's ``indices`` (or more: a list filtered from a longer
@@ -69,10 +66,8 @@ class PairRecord:
     """
 
     def __init__(self, n_slots, n_query, viscous, n_points):
-        if n_points > np.iinfo(RECORD_INDEX).max:
-            raise ValueError(f"PairRecord: {n_points} particles on one rank is more than "
-                             f"{np.iinfo(RECORD_INDEX).max}; run on more MPI ranks")
-        self.j = np.empty(n_slots, dtype=RECORD_INDEX)
+        check_pair_index(n_points, "PairRecord")
+        self.j = np.empty(n_slots, dtype=PAIR_INDEX)
         self.F = np.empty(n_slots)
         self.Pi = np.empty(n_slots if viscous else 0)
         self.count = np.zeros(n_query, dtype=np.int64)
@@ -87,7 +82,7 @@ class PairRecord:
 
 
 #: Record arguments of a material pass that evaluates its list (no record to read).
-_NO_RECORD = (np.zeros(0, dtype=RECORD_INDEX), np.zeros(0), np.zeros(0),
+_NO_RECORD = (np.zeros(0, dtype=PAIR_INDEX), np.zeros(0), np.zeros(0),
               np.zeros(0, dtype=np.int64))
 
 

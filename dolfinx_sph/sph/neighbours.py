@@ -582,19 +582,33 @@ def _fill_upper(offsets, indices, n_query, half_offsets, half_indices):
                 slot += 1
 
 
+#: Type of the neighbours of the half lists (:func:`upper_pairs`, and :func:`pairs_within`
+#: of them) and of the pair record: the pair passes stream them every step, where the
+#: full list is read at its filters only.
+PAIR_INDEX = np.int32
+
+
+def check_pair_index(n_points, owner):
+    """Raise ValueError (naming ``owner``) when n_points exceed what PAIR_INDEX holds."""
+    if n_points > np.iinfo(PAIR_INDEX).max:
+        raise ValueError(f"{owner}: {n_points} particles on one rank is more than "
+                         f"{np.iinfo(PAIR_INDEX).max}; run on more MPI ranks")
+
+
 def upper_pairs(offsets, indices, n_query):
     """The pairs (i, j > i) of a CSR list of the first n_query points over all points.
 
     Ghost points (``j >= n_query``) are kept for every query: no query lists them.
 
     Returns:
-        (offsets, indices) of the half list, the neighbours in their original order.
+        (offsets, indices) of the half list, the neighbours in their original order and
+        of type :data:`PAIR_INDEX` (the points must number fewer than its largest value).
     """
     counts = np.empty(n_query, dtype=np.int64)
     _count_upper(offsets, indices, n_query, counts)
     half_offsets = np.zeros(n_query + 1, dtype=np.int64)
     np.cumsum(counts, out=half_offsets[1:])
-    half_indices = np.empty(half_offsets[-1], dtype=indices.dtype)
+    half_indices = np.empty(half_offsets[-1], dtype=PAIR_INDEX)
     _fill_upper(offsets, indices, n_query, half_offsets, half_indices)
     return half_offsets, half_indices
 
@@ -814,7 +828,12 @@ class VerletList:
         return _drift(x, self._x_ref, h, self._h_ref)
 
     def build(self, x, h, n_query):
-        """Build the lists of the first n_query points over all points of x."""
+        """Build the lists of the first n_query points over all points of x.
+
+        Raises:
+            ValueError: more points than the half lists' indices hold.
+        """
+        check_pair_index(x.shape[0], "VerletList")
         self.skin = self.skin_factor * float(h.max()) if h.shape[0] else 0.0
         self.offsets, self.indices = neighbour_pairs(x, h, n_query=n_query, skin=self.skin)
         self.upper_offsets, self.upper_indices = upper_pairs(self.offsets, self.indices,
