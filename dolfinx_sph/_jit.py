@@ -11,8 +11,9 @@ after its constants, and so is each of the two builds of a function with and wit
 threads, whose cache files would otherwise be one (numba issue 6845).
 
 It also holds the pieces that let LLVM vectorise a pair loop (:func:`stack_rows`), the
-atomic counter by which threads take a loop's items in turn (:func:`claim`, :func:`chunks_for`)
-and the size below which a memory-bound loop runs on one thread (:func:`runs_serial`).
+atomic counter by which threads take a loop's chunks in turn (:func:`claim`,
+:func:`chunks_for`) and the size below which a memory-bound loop runs on one thread
+(:func:`runs_serial`).
 """
 
 import functools

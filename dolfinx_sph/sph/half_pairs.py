@@ -9,14 +9,14 @@ round-off exactly as in the gather form.
 
 Threads: the query particles are cut into contiguous chunks with about equal pair counts
 (:func:`chunk_bounds`, :data:`dolfinx_sph._jit.CHUNKS_PER_THREAD` per thread, which the
-threads claim in turn); each chunk scatters into rows of its own, and a last parallel loop sums the chunks
-per particle. No two threads write the same entry, and the result depends on the number
-of chunks only through the order of a few round-off sums (not on which thread took a
-chunk). A chunk's rows are only those its pairs reach (:class:`ChunkLayout`): its own
-particles and the owned neighbours after them (``j > i``), about one cell layer on, and
-one row that takes every ghost's contribution. Those are dropped: the ghost's owner
-evaluates the same pair. The buffers and the work of zeroing and summing them so grow
-with the particles, not with particles times threads.
+threads claim in turn); each chunk scatters into rows of its own, and a last parallel
+loop sums the chunks per particle. No two threads write the same entry, and the result
+depends on the number of chunks only through the order of a few round-off sums (not on
+which thread took a chunk). A chunk's rows are only those its pairs reach
+(:class:`ChunkLayout`): its own particles and the owned neighbours after them
+(``j > i``), about one cell layer on, and one row that takes every ghost's contribution.
+Those are dropped: the ghost's owner evaluates the same pair. The buffers and the work of
+zeroing and summing them so grow with the particles, not with particles times threads.
 
 The equations are those of :mod:`.equations` (same arguments, same meaning); the passes
 here serve only a list of a particle set over itself.
@@ -50,9 +50,9 @@ class PairRecord:
     positions skips the skin, the kernel and the viscosity.
 
     The neighbours are int32 (:data:`.neighbours.PAIR_INDEX`): the record is written and
-    read once a step and streams through the caches, and 20 bytes a pair instead of 24
-    made a step 3-6 % faster (rings, 1e5 block; one and two threads, throw-away script,
-    2026-12-25).
+    read once a step and streams through the caches. With 20 bytes a pair instead of 24,
+    a step was 3-6 % faster in one in-process A/B, 1-2 % in another with the half list
+    int32 too (rings, 1e5 block; one and two threads; docs/sph.md, 2026-12-25).
 
     Args:
         n_slots: length of the list's ``indices`` (or more: a list filtered from a longer
