@@ -20,6 +20,7 @@ import functools
 import os
 import types
 
+import numba
 from numba import carray, njit
 from numba import types as nbtypes
 from numba.core import cgutils
@@ -142,6 +143,17 @@ def runs_serial(n_points, width):
     the threads sleep at once)."""
     limit = SERIAL_VALUES_SPINNING if threads_spin(os.environ) else SERIAL_VALUES_SLEEPING
     return n_points * width < limit
+
+
+def run_claimed(builds, n_points, width, *args):
+    """Call a claimed-chunk loop ``form(threads, n_chunks, *args)`` through its two builds
+    (``builds``: :func:`parallel_and_serial`'s pair): on one thread in one chunk below
+    :func:`runs_serial`'s size, else on numba's threads in :func:`chunks_for` chunks."""
+    threaded, serial = builds
+    if runs_serial(n_points, width):
+        return serial(1, 1, *args)
+    threads = numba.get_num_threads()
+    return threaded(threads, chunks_for(threads), *args)
 
 
 def parallel_and_serial(func):

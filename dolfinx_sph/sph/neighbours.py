@@ -34,7 +34,7 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from .._jit import chunk_range, chunks_for, claim, parallel_and_serial, runs_serial
+from .._jit import chunk_range, claim, parallel_and_serial, run_claimed
 from .kernels import SUPPORT
 
 #: Largest number of cells along all axes together for which int64 cell keys are used.
@@ -873,10 +873,6 @@ class VerletList:
 def _drift(x, x_ref, h, h_ref):
     """:func:`_drift_bound_form` against a reference, with the support's growth (m)."""
     n = x.shape[0]
-    if runs_serial(n, x.shape[1]):
-        moved, grown = _drift_bound_serial(1, 1, x, x_ref, h, h_ref, n)
-    else:
-        threads = numba.get_num_threads()
-        moved, grown = _drift_bound_threads(threads, chunks_for(threads), x, x_ref, h, h_ref,
-                                            n)
+    moved, grown = run_claimed((_drift_bound_threads, _drift_bound_serial), n, x.shape[1],
+                               x, x_ref, h, h_ref, n)
     return moved + SUPPORT * grown

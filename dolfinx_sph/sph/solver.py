@@ -22,11 +22,10 @@ import math
 import time
 from typing import NamedTuple
 
-import numba
 import numpy as np
 from numba import njit, prange
 
-from .._jit import chunk_range, chunks_for, claim, parallel_and_serial, runs_serial
+from .._jit import chunk_range, claim, parallel_and_serial, run_claimed, runs_serial
 from ..materials import eos_update, update_points
 from ..materials.layout import KIND_STRENGTH, P_G, P_RHO0, STRENGTH_NONE
 from . import half_pairs
@@ -128,13 +127,9 @@ _stable_step_threads, _stable_step_serial = parallel_and_serial(_stable_step_for
 
 
 def stable_step_bounds(n, h, c, rho, v, acc, mat, shear):
-    """:func:`_stable_step_form` on numba's threads, or on one below
-    :func:`dolfinx_sph._jit.runs_serial`'s size."""
-    if runs_serial(n, v.shape[1]):
-        return _stable_step_serial(1, 1, n, h, c, rho, v, acc, mat, shear)
-    threads = numba.get_num_threads()
-    return _stable_step_threads(threads, chunks_for(threads), n, h, c, rho, v, acc, mat,
-                                shear)
+    """:func:`_stable_step_form` through :func:`dolfinx_sph._jit.run_claimed`."""
+    return run_claimed((_stable_step_threads, _stable_step_serial), n, v.shape[1],
+                       n, h, c, rho, v, acc, mat, shear)
 
 
 class ArtificialStress:
