@@ -5,7 +5,53 @@ import pytest
 
 from dolfinx_sph.materials.layout import P_RHO0
 from dolfinx_sph.sph import SPHSolver, Sources
+from dolfinx_sph.sph.equations import stress_terms
 from dolfinx_sph.sph.problems import elastic_bar_1d, run_rubber_rings, two_blocks_2d
+
+
+def _principal_stress_states(dim, rng):
+    """Cauchy stresses of every kind of principal state: random ones, all compressive,
+    all tensile, uniaxial tension and compression, repeated principal stresses, a tiny
+    principal stress beside large ones, and zero; rotated at random."""
+    n_random = 400
+    sym = rng.standard_normal((n_random, dim, dim))
+    states = list(sym + sym.transpose(0, 2, 1))
+    diagonals = [np.full(dim, -1.0), np.full(dim, 1.0), np.zeros(dim)]
+    diagonals += [np.eye(dim)[0], -np.eye(dim)[0]]
+    if dim == 3:
+        diagonals += [np.array(d) for d in ((1.0, 1.0, -1.0), (-1.0, -1.0, 1.0),
+                                            (2.0, 1e-9, -1.0), (-2.0, -1e-9, 1.0),
+                                            (1.0, 1.0, 0.0), (3.0, -1e-12, -1e-12))]
+    if dim == 2:
+        diagonals += [np.array(d) for d in ((1.0, -1.0), (2.0, 1e-9), (-2.0, 1e-9))]
+    for d in diagonals:
+        for _ in range(20):
+            q, _ = np.linalg.qr(rng.standard_normal((dim, dim)))
+            states.append(q @ np.diag(d) @ q.T)
+    return 1e8 * np.array(states)
+
+
+@pytest.mark.parametrize("dim", [1, 2, 3])
+def test_artificial_stress_is_epsilon_times_the_tensile_principal_stresses(dim):
+    """Monaghan (2000): in the principal frame R^kk = -epsilon sigma^kk / rho^2 where
+    sigma^kk > 0, else 0, rotated back (here against numpy's eigendecomposition)."""
+    rng = np.random.default_rng(7)
+    sigma = _principal_stress_states(dim, rng)
+    n = sigma.shape[0]
+    rho = 1000.0 * (1.0 + rng.random(n))
+    p = -np.trace(sigma, axis1=1, axis2=2) / 3.0
+    S = sigma + p[:, None, None] * np.eye(dim)
+    epsilon = 0.3
+    P = np.zeros((n, dim, dim))
+    R = np.zeros((n, dim, dim))
+    stress_terms(dim, n, p, S, rho, True, epsilon, P, R)
+    size = np.abs(P).max(axis=(1, 2))
+    assert np.all(np.abs(P - sigma / rho[:, None, None] ** 2).max(axis=(1, 2))
+                  <= 1e-14 * size)
+    w, V = np.linalg.eigh(P)
+    expected = np.einsum("nk,nak,nbk->nab", -epsilon * np.maximum(w, 0.0), V, V)
+    assert np.all(np.abs(R - expected).max(axis=(1, 2)) <= 1e-13 * epsilon * size)
+    assert np.array_equal(R, R.transpose(0, 2, 1))
 
 
 def test_elastic_wave_speed_in_bar():

@@ -63,41 +63,100 @@ def _stress_over_rho2_at(dim, i, p, S, rho, out):
         out[i, a, a] -= p[i] * inv
 
 
-@njit(cache=True)
-def _jacobi_eig3(A, V):
-    """Eigen-decomposition of symmetric 3x3 A in place (cyclic Jacobi); V gets vectors."""
-    for a in range(3):
-        for b in range(3):
-            V[a, b] = 1.0 if a == b else 0.0
-    for _sweep in range(30):
-        off = A[0, 1] ** 2 + A[0, 2] ** 2 + A[1, 2] ** 2
-        scale = A[0, 0] ** 2 + A[1, 1] ** 2 + A[2, 2] ** 2
-        if off <= 1e-30 * scale or off == 0.0:
-            return
-        for pq in range(3):
-            p = 0 if pq < 2 else 1
-            q = 1 if pq == 0 else 2
-            if A[p, q] == 0.0:
-                continue
-            theta = (A[q, q] - A[p, p]) / (2.0 * A[p, q])
-            t = math.copysign(1.0, theta) / (abs(theta) + math.sqrt(theta * theta + 1.0))
-            cs = 1.0 / math.sqrt(t * t + 1.0)
-            sn = t * cs
-            for k in range(3):
-                akp = A[k, p]
-                akq = A[k, q]
-                A[k, p] = cs * akp - sn * akq
-                A[k, q] = sn * akp + cs * akq
-            for k in range(3):
-                apk = A[p, k]
-                aqk = A[q, k]
-                A[p, k] = cs * apk - sn * aqk
-                A[q, k] = sn * apk + cs * aqk
-            for k in range(3):
-                vkp = V[k, p]
-                vkq = V[k, q]
-                V[k, p] = cs * vkp - sn * vkq
-                V[k, q] = sn * vkp + cs * vkq
+@njit(inline="always")
+def _tensile_part2(sxx, syy, sxy):
+    """(t00, t11, t01) of the tensile part sum_k max(s_k, 0) e_k e_k^T of the symmetric
+    2x2 matrix (sxx, sxy; sxy, syy), s_k and e_k its eigenvalues and unit eigenvectors.
+
+    As P - mean I = rad (e1 e1^T - e2 e2^T), the part is (t1 + t2)/2 I + (t1 - t2)/2
+    (P - mean I)/rad with t_k = max(s_k, 0): the principal frame without its angle (with
+    atan2, cos and sin the rings' P and R took 0.73-0.83 ms a step, now 0.29-0.30).
+    """
+    mean = 0.5 * (sxx + syy)
+    half_diff = 0.5 * (sxx - syy)
+    rad = math.sqrt(half_diff * half_diff + sxy * sxy)
+    # (branch-free: tension and compression alternate at random along the particles)
+    t1 = max(mean + rad, 0.0)
+    t2 = max(mean - rad, 0.0)
+    iso = 0.5 * (t1 + t2)
+    dev = 0.5 * (t1 - t2) / rad if rad > 0.0 else 0.0
+    return iso + dev * half_diff, iso - dev * half_diff, dev * sxy
+
+
+@njit(inline="always")
+def _separated_eigenvalue3(a00, a11, a22, a01, a02, a12):
+    """The eigenvalue of a symmetric 3x3 matrix A farthest from the other two (at least
+    sqrt(3) p from each, p = sqrt(tr((A - q I)^2) / 6), q = tr(A) / 3).
+
+    The trigonometric solution of the characteristic cubic (Smith, Commun. ACM 4 (1961)
+    168): the largest eigenvalue where the middle one lies below q, else the smallest. The
+    one taken sits where the cosine is flat, so its error is round-off times |A| even
+    where the other two coincide (theirs grows to the root of round-off there).
+    """
+    q = (a00 + a11 + a22) / 3.0
+    b00 = a00 - q
+    b11 = a11 - q
+    b22 = a22 - q
+    p2 = (b00 * b00 + b11 * b11 + b22 * b22
+          + 2.0 * (a01 * a01 + a02 * a02 + a12 * a12)) / 6.0
+    if p2 == 0.0:
+        return q
+    p = math.sqrt(p2)
+    # det((A - q I) / p) / 2, in [-1, 1] up to round-off
+    det = (b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02)
+           + a02 * (a01 * a12 - b11 * a02))
+    half_det = min(max(0.5 * det / (p2 * p), -1.0), 1.0)
+    phi = math.acos(half_det) / 3.0
+    if half_det >= 0.0:
+        return q + 2.0 * p * math.cos(phi)
+    return q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
+
+
+@njit(inline="always")
+def _null_direction(a00, a11, a22, a01, a02, a12, w):
+    """A unit vector e with (A - w I) e = 0 for a simple eigenvalue w of the symmetric A:
+    the largest cross product of two rows of A - w I (the best conditioned pair)."""
+    r00 = a00 - w
+    r11 = a11 - w
+    r22 = a22 - w
+    # rows (r00, a01, a02), (a01, r11, a12), (a02, a12, r22): 0 x 1, 0 x 2, 1 x 2
+    x0, y0, z0 = a01 * a12 - a02 * r11, a02 * a01 - r00 * a12, r00 * r11 - a01 * a01
+    x1, y1, z1 = a01 * r22 - a02 * a12, a02 * a02 - r00 * r22, r00 * a12 - a01 * a02
+    x2, y2, z2 = r11 * r22 - a12 * a12, a12 * a02 - a01 * r22, a01 * a12 - r11 * a02
+    n0 = x0 * x0 + y0 * y0 + z0 * z0
+    n1 = x1 * x1 + y1 * y1 + z1 * z1
+    n2 = x2 * x2 + y2 * y2 + z2 * z2
+    if n1 > n0 and n1 >= n2:
+        x0, y0, z0, n0 = x1, y1, z1, n1
+    elif n2 > n0:
+        x0, y0, z0, n0 = x2, y2, z2, n2
+    if n0 == 0.0:  # A = w I: every direction
+        return 1.0, 0.0, 0.0
+    inv = 1.0 / math.sqrt(n0)
+    return x0 * inv, y0 * inv, z0 * inv
+
+
+@njit(inline="always")
+def _complement(e0, e1, e2):
+    """Unit vectors u, v with (e, u, v) orthonormal, for the unit vector e: u across the
+    axis e leans least on."""
+    if abs(e0) <= abs(e1) and abs(e0) <= abs(e2):
+        u0, u1, u2 = 0.0, e2, -e1  # e x (1, 0, 0)
+    elif abs(e1) <= abs(e2):
+        u0, u1, u2 = -e2, 0.0, e0  # e x (0, 1, 0)
+    else:
+        u0, u1, u2 = e1, -e0, 0.0  # e x (0, 0, 1)
+    inv = 1.0 / math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+    u0 *= inv
+    u1 *= inv
+    u2 *= inv
+    return u0, u1, u2, e1 * u2 - e2 * u1, e2 * u0 - e0 * u2, e0 * u1 - e1 * u0
+
+
+@njit(inline="always")
+def _spectral_entry(te, t00, t11, t01, ea, eb, ua, ub, va, vb):
+    """Entry (a, b) of te e e^T + t00 u u^T + t11 v v^T + t01 (u v^T + v u^T)."""
+    return te * ea * eb + t00 * ua * ub + t11 * va * vb + t01 * (ua * vb + va * ub)
 
 
 @njit(inline="always")
@@ -114,36 +173,57 @@ def _artificial_stress_at(dim, i, epsilon, P, out):
         if P[i, 0, 0] > 0.0:
             out[i, 0, 0] = -epsilon * P[i, 0, 0]
     elif dim == 2:
-        sxx = P[i, 0, 0]
-        syy = P[i, 1, 1]
-        sxy = P[i, 0, 1]
-        mean = 0.5 * (sxx + syy)
-        rad = math.sqrt(0.25 * (sxx - syy) ** 2 + sxy * sxy)
-        theta = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
-        cs = math.cos(theta)
-        sn = math.sin(theta)
-        s1 = mean + rad  # along (cs, sn)
-        s2 = mean - rad  # along (-sn, cs)
-        r1 = -epsilon * s1 if s1 > 0.0 else 0.0
-        r2 = -epsilon * s2 if s2 > 0.0 else 0.0
-        out[i, 0, 0] = r1 * cs * cs + r2 * sn * sn
-        out[i, 1, 1] = r1 * sn * sn + r2 * cs * cs
-        out[i, 0, 1] = (r1 - r2) * cs * sn
-        out[i, 1, 0] = out[i, 0, 1]
+        t00, t11, t01 = _tensile_part2(P[i, 0, 0], P[i, 1, 1], P[i, 0, 1])
+        out[i, 0, 0] = -epsilon * t00
+        out[i, 1, 1] = -epsilon * t11
+        out[i, 0, 1] = out[i, 1, 0] = -epsilon * t01
     else:
-        A = np.empty((3, 3))
-        V = np.empty((3, 3))
-        for a in range(3):
-            for b in range(3):
-                A[a, b] = P[i, a, b]
-        _jacobi_eig3(A, V)
-        for k in range(3):
-            s = A[k, k]
-            if s > 0.0:
-                r = -epsilon * s
-                for a in range(3):
-                    for b in range(3):
-                        out[i, a, b] += r * V[a, k] * V[b, k]
+        a00 = P[i, 0, 0]
+        a11 = P[i, 1, 1]
+        a22 = P[i, 2, 2]
+        a01 = P[i, 0, 1]
+        a02 = P[i, 0, 2]
+        a12 = P[i, 1, 2]
+        # a semidefinite P (its principal minors all of one sign: Sylvester's criterion)
+        # needs no eigenvalues: all compressive (R = 0), or all tensile (R = -epsilon P)
+        m01 = a00 * a11 - a01 * a01
+        m02 = a00 * a22 - a02 * a02
+        m12 = a11 * a22 - a12 * a12
+        det = a00 * m12 - a01 * (a01 * a22 - a12 * a02) + a02 * (a01 * a12 - a11 * a02)
+        minors = m01 >= 0.0 and m02 >= 0.0 and m12 >= 0.0
+        if minors and a00 <= 0.0 and a11 <= 0.0 and a22 <= 0.0 and det <= 0.0:
+            return
+        if minors and a00 >= 0.0 and a11 >= 0.0 and a22 >= 0.0 and det >= 0.0:
+            for a in range(3):
+                for b in range(3):
+                    out[i, a, b] = -epsilon * P[i, a, b]
+            return
+        # else the eigenvalue w far from the other two, its eigenvector e (found across
+        # that gap: error round-off times |P|), and the 2x2 rule in the plane (u, v)
+        # normal to e. Cyclic Jacobi took 510-540 ns a particle on random states, this
+        # 170-180 (36-40 where P is semidefinite).
+        w = _separated_eigenvalue3(a00, a11, a22, a01, a02, a12)
+        e0, e1, e2 = _null_direction(a00, a11, a22, a01, a02, a12, w)
+        u0, u1, u2, v0, v1, v2 = _complement(e0, e1, e2)
+        pu0 = a00 * u0 + a01 * u1 + a02 * u2
+        pu1 = a01 * u0 + a11 * u1 + a12 * u2
+        pu2 = a02 * u0 + a12 * u1 + a22 * u2
+        pv0 = a00 * v0 + a01 * v1 + a02 * v2
+        pv1 = a01 * v0 + a11 * v1 + a12 * v2
+        pv2 = a02 * v0 + a12 * v1 + a22 * v2
+        t00, t11, t01 = _tensile_part2(u0 * pu0 + u1 * pu1 + u2 * pu2,
+                                       v0 * pv0 + v1 * pv1 + v2 * pv2,
+                                       u0 * pv0 + u1 * pv1 + u2 * pv2)
+        te = max(w, 0.0)
+        out[i, 0, 0] = -epsilon * _spectral_entry(te, t00, t11, t01, e0, e0, u0, u0, v0, v0)
+        out[i, 1, 1] = -epsilon * _spectral_entry(te, t00, t11, t01, e1, e1, u1, u1, v1, v1)
+        out[i, 2, 2] = -epsilon * _spectral_entry(te, t00, t11, t01, e2, e2, u2, u2, v2, v2)
+        out[i, 0, 1] = out[i, 1, 0] = -epsilon * _spectral_entry(te, t00, t11, t01, e0, e1,
+                                                                 u0, u1, v0, v1)
+        out[i, 0, 2] = out[i, 2, 0] = -epsilon * _spectral_entry(te, t00, t11, t01, e0, e2,
+                                                                 u0, u2, v0, v2)
+        out[i, 1, 2] = out[i, 2, 1] = -epsilon * _spectral_entry(te, t00, t11, t01, e1, e2,
+                                                                 u1, u2, v1, v2)
 
 
 @njit(parallel=True, cache=True)
