@@ -70,7 +70,7 @@ def _tensile_part2(sxx, syy, sxy):
 
     As P - mean I = rad (e1 e1^T - e2 e2^T), the part is (t1 + t2)/2 I + (t1 - t2)/2
     (P - mean I)/rad with t_k = max(s_k, 0): the principal frame without its angle (with
-    atan2, cos and sin the rings' P and R took 0.73-0.83 ms a step, now 0.29-0.30).
+    atan2, cos and sin 73-94 ns a particle, now 17: benchmarks/stress_terms.py).
     """
     mean = 0.5 * (sxx + syy)
     half_diff = 0.5 * (sxx - syy)
@@ -81,6 +81,13 @@ def _tensile_part2(sxx, syy, sxy):
     iso = 0.5 * (t1 + t2)
     dev = 0.5 * (t1 - t2) / rad if rad > 0.0 else 0.0
     return iso + dev * half_diff, iso - dev * half_diff, dev * sxy
+
+
+@njit(inline="always")
+def _symmetric_det3(a00, a11, a22, a01, a02, a12):
+    """The determinant of the symmetric 3x3 matrix of upper triangle a00 ... a12."""
+    return (a00 * (a11 * a22 - a12 * a12) - a01 * (a01 * a22 - a12 * a02)
+            + a02 * (a01 * a12 - a11 * a02))
 
 
 @njit(inline="always")
@@ -103,8 +110,7 @@ def _separated_eigenvalue3(a00, a11, a22, a01, a02, a12):
         return q
     p = math.sqrt(p2)
     # det((A - q I) / p) / 2, in [-1, 1] up to round-off
-    det = (b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02)
-           + a02 * (a01 * a12 - b11 * a02))
+    det = _symmetric_det3(b00, b11, b22, a01, a02, a12)
     half_det = min(max(0.5 * det / (p2 * p), -1.0), 1.0)
     phi = math.acos(half_det) / 3.0
     if half_det >= 0.0:
@@ -186,11 +192,9 @@ def _artificial_stress_at(dim, i, epsilon, P, out):
         a12 = P[i, 1, 2]
         # a semidefinite P (its principal minors all of one sign: Sylvester's criterion)
         # needs no eigenvalues: all compressive (R = 0), or all tensile (R = -epsilon P)
-        m01 = a00 * a11 - a01 * a01
-        m02 = a00 * a22 - a02 * a02
-        m12 = a11 * a22 - a12 * a12
-        det = a00 * m12 - a01 * (a01 * a22 - a12 * a02) + a02 * (a01 * a12 - a11 * a02)
-        minors = m01 >= 0.0 and m02 >= 0.0 and m12 >= 0.0
+        det = _symmetric_det3(a00, a11, a22, a01, a02, a12)
+        minors = (a00 * a11 >= a01 * a01 and a00 * a22 >= a02 * a02
+                  and a11 * a22 >= a12 * a12)
         if minors and a00 <= 0.0 and a11 <= 0.0 and a22 <= 0.0 and det <= 0.0:
             return
         if minors and a00 >= 0.0 and a11 >= 0.0 and a22 >= 0.0 and det >= 0.0:
@@ -200,8 +204,8 @@ def _artificial_stress_at(dim, i, epsilon, P, out):
             return
         # else the eigenvalue w far from the other two, its eigenvector e (found across
         # that gap: error round-off times |P|), and the 2x2 rule in the plane (u, v)
-        # normal to e. Cyclic Jacobi took 510-540 ns a particle on random states, this
-        # 170-180 (36-40 where P is semidefinite).
+        # normal to e. Cyclic Jacobi took 430-520 ns a particle on random states, this
+        # 165-168 (20 where P is semidefinite: benchmarks/stress_terms.py).
         w = _separated_eigenvalue3(a00, a11, a22, a01, a02, a12)
         e0, e1, e2 = _null_direction(a00, a11, a22, a01, a02, a12, w)
         u0, u1, u2, v0, v1, v2 = _complement(e0, e1, e2)
