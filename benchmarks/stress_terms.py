@@ -17,7 +17,7 @@ import numba
 import numpy as np
 
 from dolfinx_sph.sph import SPHSolver
-from dolfinx_sph.sph.equations import stress_terms
+from dolfinx_sph.sph.equations import stress_terms, symmetric_size
 from dolfinx_sph.sph.problems import rubber_rings
 
 #: Particles of the random states (about the rings' count).
@@ -53,8 +53,8 @@ def _ring_states(steps):
 def _time(dim, p, S, rho, calls):
     """(median, fastest) seconds of one call, on one and on two threads."""
     n = p.shape[0]
-    P = np.zeros((n, dim, dim))
-    R = np.zeros((n, dim, dim))
+    P = np.zeros((n, symmetric_size(dim)))
+    R = np.zeros((n, symmetric_size(dim)))
     stress_terms(dim, n, p, S, rho, True, EPSILON, P, R)  # compile
     out = {}
     before = numba.get_num_threads()

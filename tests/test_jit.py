@@ -60,7 +60,7 @@ x = np.linspace(0.0, 0.019, n)[:, None]
 h = np.full(n, 0.0013)
 off, ind = upper_pairs(*neighbour_pairs(x, h, n_query=n, skin=0.0), n)
 ones = np.ones(n)
-P = np.zeros((n, 1, 1))
+P = np.zeros((n, 1))
 buffers = half_pairs.ScatterBuffers.for_pass(None, off, ind, n, 1, False, False, False)
 record = half_pairs.PairRecord(ind.shape[0], n, True, n)
 half_pairs.force_pass(0, 1, n, off, ind, x, np.zeros((n, 1)), ones, 1000.0 * ones, h, ones,

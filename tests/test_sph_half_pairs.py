@@ -28,8 +28,8 @@ def _cloud(dim, seed=3):
         v=rng.standard_normal((n, dim)), vo=rng.standard_normal((n, dim)),
         m=2.7e-6 * (1.0 + 0.2 * rng.random(n)), rho=2700.0 * (1.0 + 0.1 * rng.random(n)),
         c=5000.0 * (1.0 + 0.1 * rng.random(n)), e=1e5 * rng.random(n),
-        p=1e8 * rng.standard_normal(n), P=sym + sym.transpose(0, 2, 1),
-        R=0.1 * (sym + sym.transpose(0, 2, 1)) ** 2)
+        p=1e8 * rng.standard_normal(n), P=equations.pack_symmetric(sym + sym.transpose(0, 2, 1)),
+        R=equations.pack_symmetric(0.1 * (sym + sym.transpose(0, 2, 1)) ** 2))
 
 
 def _listed_cloud(dim, seed=3):

@@ -5,7 +5,7 @@ import pytest
 
 from dolfinx_sph.materials.layout import P_RHO0
 from dolfinx_sph.sph import SPHSolver, Sources
-from dolfinx_sph.sph.equations import stress_terms
+from dolfinx_sph.sph.equations import stress_terms, symmetric_size, unpack_symmetric
 from dolfinx_sph.sph.problems import elastic_bar_1d, run_rubber_rings, two_blocks_2d
 
 
@@ -42,16 +42,16 @@ def test_artificial_stress_is_epsilon_times_the_tensile_principal_stresses(dim):
     p = -np.trace(sigma, axis1=1, axis2=2) / 3.0
     S = sigma + p[:, None, None] * np.eye(dim)
     epsilon = 0.3
-    P = np.zeros((n, dim, dim))
-    R = np.zeros((n, dim, dim))
+    P = np.zeros((n, symmetric_size(dim)))
+    R = np.zeros((n, symmetric_size(dim)))
     stress_terms(dim, n, p, S, rho, True, epsilon, P, R)
+    P, R = unpack_symmetric(P, dim), unpack_symmetric(R, dim)
     size = np.abs(P).max(axis=(1, 2))
     assert np.all(np.abs(P - sigma / rho[:, None, None] ** 2).max(axis=(1, 2))
                   <= 1e-14 * size)
     w, V = np.linalg.eigh(P)
     expected = np.einsum("nk,nak,nbk->nab", -epsilon * np.maximum(w, 0.0), V, V)
     assert np.all(np.abs(R - expected).max(axis=(1, 2)) <= 1e-13 * epsilon * size)
-    assert np.array_equal(R, R.transpose(0, 2, 1))
 
 
 def test_elastic_wave_speed_in_bar():

@@ -30,7 +30,8 @@ import numpy as np
 from numba import prange
 
 from .._jit import VECTOR_LOOP, chunks_for, claim, specialisation, stack_rows
-from .equations import _SUPPORT2, _matvec, _pair_terms, _stress_factor, _sym_matvec, _upper
+from .equations import (_SUPPORT2, _contract, _matvec, _pair_terms, _stress_factor,
+                        _sym_matvec, _upper)
 from .kernels import build_tag, kernel_norm, shape
 from .neighbours import PAIR_INDEX, _coordinates, check_pair_index
 
@@ -298,7 +299,7 @@ def force_kernel(kind, dim, viscous, stress_exponent, conduction, xsph):
                                                      rhom)
                             inside = r2 < _SUPPORT2 * hij * hij  # else one of the skin's pairs
                             F = F if inside else 0.0
-                            # (P_i + P_j) . x_ij: the sum over the upper triangles (P symmetric)
+                            # (P_i + P_j) . x_ij from the packed entries
                             q00, q11, q22, q01, q02, q12 = _upper(dim, P, j)
                             t0, t1, t2 = _sym_matvec(pi00 + q00, pi11 + q11, pi22 + q22,
                                                      pi01 + q01, pi02 + q02, pi12 + q12,
@@ -655,16 +656,9 @@ def material_kernel(kind, dim, do_work, full_L, viscous_work, stress_exponent, v
                         m22 = total[work_at + 2, 0] if dim == 3 else 0.0
                         m02 = total[work_at + 4, 0] if dim == 3 else 0.0
                         m12 = total[work_at + 5, 0] if dim == 3 else 0.0
-                        # P_i : M_i over the symmetric M_i (off-diagonal entries: both terms)
-                        pm = P[i, 0, 0] * m00
-                        trace = m00
-                        if dim >= 2:
-                            pm += P[i, 1, 1] * m11 + 0.5 * (P[i, 0, 1] + P[i, 1, 0]) * m01
-                            trace += m11
-                        if dim == 3:
-                            pm += P[i, 2, 2] * m22 + 0.5 * ((P[i, 0, 2] + P[i, 2, 0]) * m02
-                                                            + (P[i, 1, 2] + P[i, 2, 1]) * m12)
-                            trace += m22
+                        # P_i : M_i (M_i's off-diagonal entries hold both terms)
+                        pm = _contract(dim, P, i, m00, m11, m22, m01, m02, m12)
+                        trace = m00 + m11 + m22
                         work[i] = total[1, 0] + pm
                         # deviatoric: S/rho^2 = P + p/rho^2 I
                         work_dev[i] = pm + p[i] / (rho[i] * rho[i]) * trace

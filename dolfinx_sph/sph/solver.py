@@ -30,7 +30,7 @@ from ..materials import eos_update, update_points
 from ..materials.layout import KIND_STRENGTH, P_G, P_RHO0, STRENGTH_NONE
 from . import half_pairs
 from .equations import (consistency_scale, density_sum, force_pass, material_pass,
-                        stress_terms, summation_density)
+                        stress_terms, summation_density, symmetric_size)
 from .kernels import SUPPORT, kernel_code, shape
 from .neighbours import (FILTER, VerletList, cell_sort_order, cross_pairs, neighbour_pairs,
                          restrict_columns, transpose_csr)
@@ -491,9 +491,10 @@ class SPHSolver:
     def _resize(self, n):
         dim = self.ps.dim
         no = self.ps.n_owned
-        self._P = np.zeros((n, dim, dim))
-        self._R = np.zeros((n, dim, dim)) if self.art_stress is not None else np.zeros(
-            (1, dim, dim))
+        # P and R packed (equations.pack_symmetric)
+        n_sym = symmetric_size(dim)
+        self._P = np.zeros((n, n_sym))
+        self._R = np.zeros((n if self.art_stress is not None else 1, n_sym))
         if self.acc.shape[0] != no:
             self.acc = np.zeros((no, dim))
         self._de = np.zeros(no) if self.alpha_u > 0 else np.zeros(1)
@@ -724,8 +725,8 @@ class SPHSolver:
     def _source_arrays(self, sources, use_R, eps):
         dim = self.ps.dim
         ns = len(sources)
-        Ps = np.zeros((ns, dim, dim))
-        Rs = np.zeros((ns, dim, dim)) if use_R else np.zeros((1, dim, dim))
+        Ps = np.zeros((ns, symmetric_size(dim)))
+        Rs = np.zeros((ns if use_R else 1, symmetric_size(dim)))
         stress_terms(dim, ns, sources.p, sources.S, sources.rho, use_R, eps, Ps, Rs)
         return Ps, Rs
 

@@ -17,6 +17,8 @@ import itertools
 
 import numpy as np
 
+from .equations import symmetric_entries
+
 #: Largest number of symmetry planes (one per axis in 3-D).
 MAX_PLANES = 3
 
@@ -56,7 +58,8 @@ class Images:
     Attributes:
         src: (Ni,) index of each image's particle.
         sign: (Ni, dim) +1/-1 per axis; offset: (Ni, dim): ``x' = sign x + offset``.
-        x, v, m, rho, h, c, e, p: image arrays; P, R: (Ni, dim, dim) reflected tensors.
+        x, v, m, rho, h, c, e, p: image arrays; P, R: (Ni, n_sym) reflected tensors,
+            packed.
     """
 
     def __init__(self, planes, x, h, reach):
@@ -92,8 +95,10 @@ class Images:
         return self.sign * v[self.src]
 
     def tensors(self, T):
-        """Reflected (dim, dim) tensors ``s_a s_b T_ab`` of the images' particles."""
-        return self.sign[:, :, None] * self.sign[:, None, :] * T[self.src]
+        """Reflected symmetric tensors ``s_a s_b T_ab`` of the images' particles, from and
+        to the packed entries (:func:`.equations.pack_symmetric`)."""
+        rows, cols = symmetric_entries(self.sign.shape[1])
+        return self.sign[:, rows] * self.sign[:, cols] * T[self.src]
 
     def set_state(self, x, v, ps, P, R):
         """Image arrays from positions x, velocities v, the scalars of ps and P, R."""
