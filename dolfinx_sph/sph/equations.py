@@ -69,7 +69,8 @@ def symmetric_entries(dim):
 def pack_symmetric(T):
     """(N, n_sym) packed entries (:func:`symmetric_entries`) of (N, dim, dim) symmetric T:
     how P = sigma / rho^2 and R reach the pair passes (a neighbour's P in 3-D is 48 bytes
-    instead of 72: the force pass of the 1e4 to 1e6 blocks took 5-10 % less)."""
+    instead of 72: the force pass of the 1e4 to 1e6 blocks took 5-10 % less in an
+    in-process A/B, docs/sph.md "Performance", 2026-12-25 evening)."""
     rows, cols = symmetric_entries(T.shape[-1])
     return np.ascontiguousarray(T[:, rows, cols])
 
