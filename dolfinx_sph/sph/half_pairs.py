@@ -31,7 +31,7 @@ from numba import prange
 
 from .._jit import VECTOR_LOOP, chunks_for, claim, specialisation, stack_rows
 from .equations import (_SUPPORT2, _contract, _matvec, _pair_terms, _stress_factor,
-                        _sym_matvec, _upper)
+                        _sym_matvec, _upper, symmetric_size)
 from .kernels import build_tag, kernel_norm, shape
 from .neighbours import PAIR_INDEX, _coordinates, check_pair_index
 
@@ -90,11 +90,12 @@ _NO_RECORD = (np.zeros(0, dtype=PAIR_INDEX), np.zeros(0), np.zeros(0),
 def rate_columns(dim):
     """Where the material pass's sums start in a row of :attr:`ScatterBuffers.rates`:
     (work_at, grad_at). Columns 0 and 1 hold drho and the pair work of the viscosity and
-    the artificial stress; work_at the dim (dim + 1) / 2 entries of the symmetric M_i =
-    sum_j m_j F_ij sym(vbar_j - vbar_i) (x) x_ij (the stress work is P_i : M_i); grad_at
-    the dim x dim velocity gradient, row by row (with strength only)."""
+    the artificial stress; work_at the entries of the symmetric M_i = sum_j m_j F_ij
+    sym(vbar_j - vbar_i) (x) x_ij in the packed order of P (:func:`.equations.pack_symmetric`;
+    the stress work is P_i : M_i); grad_at the dim x dim velocity gradient, row by row (with
+    strength only)."""
     work_at = 2
-    return work_at, work_at + dim * (dim + 1) // 2
+    return work_at, work_at + symmetric_size(dim)
 
 
 @numba.njit(parallel=True, cache=True)
@@ -422,7 +423,7 @@ def material_kernel(kind, dim, do_work, full_L, viscous_work, stress_exponent, v
     """
     use_R = stress_exponent > 0  # the artificial stress's work, as in force_kernel
     work_at, grad_at = rate_columns(dim)
-    n_sym = dim * (dim + 1) // 2
+    n_sym = symmetric_size(dim)
     width = grad_at + (dim * dim if full_L else 0)
     pair_rows = stack_rows(width, BLOCK)
     sum_row = stack_rows(width, 1)  # a particle's sums over the chunks
