@@ -12,8 +12,8 @@ threads, whose cache files would otherwise be one (numba issue 6845).
 
 It also holds the pieces that let LLVM vectorise a pair loop (:func:`stack_rows`), the
 atomic counter by which threads take a loop's chunks in turn (:func:`claim`,
-:func:`chunks_for`) and the size below which a memory-bound loop runs on one thread
-(:func:`runs_serial`).
+:func:`chunks_for`), the size below which a memory-bound loop runs on one thread
+(:func:`runs_serial`) and a store past the caches (:func:`stream_store`).
 """
 
 import functools
@@ -82,6 +82,48 @@ def claim(typingctx, counter, index):
 
 
 _fixed_uuid(claim, f"{__name__}.claim")
+
+
+@intrinsic
+def stream_store(typingctx, array, index, value):
+    """``array[index] = value`` as a non-temporal store: the line goes to memory without
+    being read first or kept in the caches.
+
+    For data written once and read only after the caches have turned over (the pair
+    record of the 1e6 block, 530 MB a step), which would otherwise evict the particles'
+    rows that the same pass reads again a cell layer later. The stores are weakly
+    ordered: :func:`store_fence` before other threads read them.
+    """
+    if not (isinstance(array, nbtypes.Array) and isinstance(index, nbtypes.Integer)):
+        return None
+
+    def codegen(context, builder, signature, args):
+        array_type = signature.args[0]
+        ary = context.make_array(array_type)(context, builder, args[0])
+        where = context.cast(builder, args[1], signature.args[1], nbtypes.intp)
+        pointer = cgutils.get_item_pointer(context, builder, array_type, ary, [where])
+        item = context.cast(builder, args[2], signature.args[2], array_type.dtype)
+        store = builder.store(item, pointer)
+        store.set_metadata("nontemporal", builder.module.add_metadata(
+            [context.get_constant(nbtypes.int32, 1)]))
+        return context.get_dummy_value()
+    return nbtypes.void(array, index, value), codegen
+
+
+_fixed_uuid(stream_store, f"{__name__}.stream_store")
+
+
+@intrinsic
+def store_fence(typingctx):
+    """A full memory fence: this thread's :func:`stream_store` stores are visible to all
+    threads after it (x86 orders them by a fence, not by its usual store order)."""
+    def codegen(context, builder, signature, args):
+        builder.fence("seq_cst")
+        return context.get_dummy_value()
+    return nbtypes.void(), codegen
+
+
+_fixed_uuid(store_fence, f"{__name__}.store_fence")
 
 
 def specialisation(tag, **options):

@@ -1,8 +1,10 @@
 """numba threads under MPI: the node's cores are shared, never oversubscribed."""
 
 import os
+import platform
 
 import numba
+import numpy as np
 from mpi4py import MPI
 
 from dolfinx_sph import _jit
@@ -53,3 +55,49 @@ def test_small_loops_run_on_one_thread_by_the_wait_policy(monkeypatch):
     assert not _jit.runs_serial(5_000, 2) and _jit.runs_serial(500, 2)
     monkeypatch.delenv("GOMP_SPINCOUNT")
     assert _jit.runs_serial(5_000, 2) and not _jit.runs_serial(100_000, 2)
+
+
+@numba.njit(parallel=True)
+def _stream_then_read(values, floats, ints, n_chunks):
+    """Each chunk streams its part of values into floats and ints, and after the fence
+    each chunk reads back the part that another one wrote."""
+    n = values.shape[0]
+    claimed = np.zeros(2, dtype=np.int64)
+    for _thread in numba.prange(min(numba.get_num_threads(), n_chunks)):
+        while True:
+            t = _jit.claim(claimed, 0)
+            if t >= n_chunks:
+                break
+            start, stop = _jit.chunk_range(t, n, n_chunks)
+            for i in range(start, stop):
+                _jit.stream_store(floats, i, values[i])
+                _jit.stream_store(ints, i, np.int32(i))
+        _jit.store_fence()
+    sums = np.zeros(n_chunks)
+    for _thread in numba.prange(min(numba.get_num_threads(), n_chunks)):
+        while True:
+            t = _jit.claim(claimed, 1)
+            if t >= n_chunks:
+                break
+            start, stop = _jit.chunk_range(n_chunks - 1 - t, n, n_chunks)
+            for i in range(start, stop):
+                sums[t] += floats[i] * ints[i]
+    return sums
+
+
+def test_streamed_stores_write_what_a_store_writes_and_bypass_the_caches():
+    """The pair record's stores (:func:`dolfinx_sph._jit.stream_store`) hold every value
+    exactly, for the other threads too after :func:`~dolfinx_sph._jit.store_fence`, and
+    compile to non-temporal stores on x86-64 (the metadata is what makes them faster)."""
+    values = np.random.default_rng(3).standard_normal(100_003)
+    floats = np.zeros_like(values)
+    ints = np.zeros(values.shape[0], dtype=np.int32)
+    sums = _stream_then_read(values, floats, ints, 8)
+    np.testing.assert_array_equal(floats, values)
+    np.testing.assert_array_equal(ints, np.arange(values.shape[0], dtype=np.int32))
+    expected = values * np.arange(values.shape[0])
+    bounds = [_jit.chunk_range(7 - t, values.shape[0], 8) for t in range(8)]
+    np.testing.assert_allclose(sums, [expected[a:b].sum() for a, b in bounds], rtol=1e-12)
+    if platform.machine() in ("x86_64", "AMD64"):
+        assembly = "".join(_stream_then_read.inspect_asm().values())
+        assert "movnt" in assembly

@@ -29,7 +29,8 @@ import numba
 import numpy as np
 from numba import prange
 
-from .._jit import VECTOR_LOOP, chunks_for, claim, specialisation, stack_rows
+from .._jit import (VECTOR_LOOP, chunks_for, claim, specialisation, stack_rows,
+                    store_fence, stream_store)
 from .equations import (_SUPPORT2, _contract, _matvec, _pair_terms, _stress_factor,
                         _sym_matvec, _upper, symmetric_size)
 from .kernels import build_tag, kernel_norm, shape
@@ -54,6 +55,10 @@ class PairRecord:
     read once a step and streams through the caches. With 20 bytes a pair instead of 24,
     a step was 3-6 % faster in one in-process A/B, 1-2 % in another with the half list
     int32 too (rings, 1e5 block; one and two threads; docs/sph.md, 2026-12-25).
+    The force pass writes it past the caches (:func:`dolfinx_sph._jit.stream_store`): it
+    then evicts no particle rows and costs no reads. In-process A/B, median ratios of the
+    step streamed / cached: 0.93-0.97 for the rings and the 1e4 and 1e5 blocks, 0.95 for
+    the 1e6 block on one and on two threads (docs/sph.md, 2026-12-25, 12:00-12:30).
 
     Args:
         n_slots: length of the list's ``indices`` (or more: a list filtered from a longer
@@ -360,10 +365,10 @@ def force_kernel(kind, dim, viscous, stress_exponent, conduction, xsph):
                                     xs_buf[r, a] += rows[at_xsph + a, col]
                             # written at every pair, kept (found moves on) inside the support
                             F = rows[at_F, col]
-                            pair_j[found] = j
-                            pair_F[found] = F
+                            stream_store(pair_j, found, j)
+                            stream_store(pair_F, found, F)
                             if viscous:
-                                pair_Pi[found] = rows[at_F + 1, col]
+                                stream_store(pair_Pi, found, rows[at_F + 1, col])
                             found += 1 if F != 0.0 else 0
                     pair_count[i] = found - offsets[i]
                     own = row0 + i
@@ -380,6 +385,7 @@ def force_kernel(kind, dim, viscous, stress_exponent, conduction, xsph):
                             xs_buf[own, 1] += s1
                         if dim == 3:
                             xs_buf[own, 2] += s2
+            store_fence()  # the record's stores reach memory before the material pass
         # each particle's rows of the chunks that reach it (ChunkLayout)
         for _thread in prange(min(threads, n_chunks)):
             while True:
