@@ -205,9 +205,7 @@ def _figures(name, solver, threads, steps, best, upkeep):
     amortised = _amortised_step(best, steps, per_step_cost)
     n = solver.ps.n_owned
     listed = int(solver.neighbours.offsets[-1])  # neighbours in the list (with skin)
-    nb = solver.neighbours
-    # pairs, each once, that the passes run (those across slabs in a list of their own)
-    pairs = int(nb.half_offsets[-1]) + (0 if nb.cross is None else int(nb.cross[0][-1]))
+    pairs = int(solver.neighbours.half_offsets[-1])  # pairs, each once, that the passes run
     passes = timings["forces"] + timings["kinematics"]
     out = {
         "case": name, "threads": threads, "particles": n, "steps": steps,

@@ -8,22 +8,20 @@ import pytest
 
 from dolfinx_sph.sph import equations, half_pairs
 from dolfinx_sph.sph.kernels import SUPPORT
-from dolfinx_sph.sph import neighbours
-from dolfinx_sph.sph.neighbours import (cell_sort_order, neighbour_pairs, pairs_within,
-                                         split_at_slabs, upper_pairs)
+from dolfinx_sph.sph.neighbours import neighbour_pairs, pairs_within, upper_pairs
 
 #: Relative agreement of two summation orders of the same pair terms.
 ROUND_OFF = 1e-12
 GHOSTS = 40
 
 
-def _cloud(dim, seed=3, sides=None):
+def _cloud(dim, seed=3):
     rng = np.random.default_rng(seed)
-    sides = sides or [{1: 200, 2: 18, 3: 9}[dim]] * dim
+    side = {1: 200, 2: 18, 3: 9}[dim]
     dx = 1.0e-3
-    grid = np.stack(np.meshgrid(*[np.arange(side) * dx for side in sides], indexing="ij"), -1)
-    n = grid.size // dim
-    x = grid.reshape(-1, dim) + 0.15 * dx * rng.standard_normal((n, dim))
+    grid = np.stack(np.meshgrid(*[np.arange(side) * dx] * dim, indexing="ij"), -1)
+    x = grid.reshape(-1, dim) + 0.15 * dx * rng.standard_normal((side ** dim, dim))
+    n = x.shape[0]
     sym = rng.standard_normal((n, dim, dim))
     return dict(
         x=x, h=1.3 * dx * (1.0 + 0.2 * rng.random(n)),
@@ -34,21 +32,14 @@ def _cloud(dim, seed=3, sides=None):
         R=equations.pack_symmetric(0.1 * (sym + sym.transpose(0, 2, 1)) ** 2))
 
 
-def _listed_cloud(dim, seed=3, *, slabs=False):
+def _listed_cloud(dim, seed=3):
     """The cloud's fields (x, v, vo, m, rho, h, c, e, p, P, R), its number of query
-    particles (the rest are ghosts) and their gather list with a skin; with ``slabs``, a
-    3-D cloud long in y in slab order (:func:`.neighbours.cell_sort_order`) and each
-    query particle's slab."""
-    s = _cloud(dim, seed, [5, 40, 5] if slabs else None)
+    particles (the rest are ghosts) and their gather list with a skin."""
+    s = _cloud(dim, seed)
     fields = tuple(s[k] for k in ("x", "v", "vo", "m", "rho", "h", "c", "e", "p", "P", "R"))
     nq = s["x"].shape[0] - GHOSTS
-    skin = 0.3 * s["h"].max()
-    slab = None
-    if slabs:
-        order, slab = cell_sort_order(s["x"], s["h"], nq, skin=skin, slabs=True)
-        fields = tuple(np.ascontiguousarray(f[order]) for f in fields)
-    off, ind = neighbour_pairs(fields[0], fields[5], n_query=nq, skin=skin)
-    return (fields, nq, off, ind, slab) if slabs else (fields, nq, off, ind)
+    off, ind = neighbour_pairs(s["x"], s["h"], n_query=nq, skin=0.3 * s["h"].max())
+    return fields, nq, off, ind
 
 
 def _agree(a, b):
@@ -187,30 +178,9 @@ def test_a_record_refuses_more_particles_than_its_indices_hold():
         half_pairs.PairRecord(4, 2, True, 2**31)
 
 
-@pytest.mark.parametrize("threads, n_chunks", [(1, None), (2, None), (2, MANY_CHUNKS)])
-def test_half_passes_split_at_slabs_equal_the_gather_passes(monkeypatch, threads, n_chunks):
-    """The pairs across the slabs' boundaries in a list and a pass of their own, added
-    into each particle's row of its own chunk: the same sums as every pair from both
-    sides (slabs of two cells here: the most boundaries, and particles a cell from two
-    of them)."""
-    monkeypatch.setattr(neighbours, "SLAB_CELLS", 2)
-    before = numba.get_num_threads()
-    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
-    try:
-        _compare(3, *TERMS["solid"], n_chunks=n_chunks, slabs=True)
-    finally:
-        numba.set_num_threads(before)
-
-
-def _compare(dim, options, full_L, *, n_chunks=None, slabs=False):
-    (x, v, vo, m, rho, h, c, e, p, P, R), nq, off, ind, *slab = _listed_cloud(dim,
-                                                                             slabs=slabs)
+def _compare(dim, options, full_L, *, n_chunks=None):
+    (x, v, vo, m, rho, h, c, e, p, P, R), nq, off, ind = _listed_cloud(dim)
     hoff, hind = upper_pairs(off, ind, nq)
-    cross = cross_record = None
-    if slabs:
-        hoff, hind, *cross = split_at_slabs(hoff, hind, nq, slab[0])
-        assert cross[1].shape[0] > 0.05 * hind.shape[0] and len(cross[2]) > 4
-        cross_record = half_pairs.PairRecord(cross[1].shape[0], nq, True, x.shape[0])
     alpha, beta, use_R, n_exp, inv_wdp = options[:5]
     gather = [np.zeros((nq, dim)), np.zeros(nq), np.zeros((nq, dim))]
     equations.force_pass(0, dim, nq, off, ind, x, vo, m, rho, h, c, P, R, e, p,
@@ -221,18 +191,15 @@ def _compare(dim, options, full_L, *, n_chunks=None, slabs=False):
                                    x.shape[0])
     scatter = [np.zeros((nq, dim)), np.zeros(nq), np.zeros((nq, dim))]
     half_pairs.force_pass(0, dim, nq, hoff, hind, x, vo, m, rho, h, c, P, R, e, p, *options,
-                          *scatter, buffers=buffers, record=record, cross=cross,
-                          cross_record=cross_record)
+                          *scatter, buffers=buffers, record=record)
     assert np.abs(gather[0]).max() > 0.0
     for a, b in zip(gather, scatter):  # acceleration, conduction, XSPH
         assert _agree(a, b)
     # the record holds the pairs inside the support, and only those
-    for (offsets, indices), kept in [((hoff, hind), record)] + (
-            [(cross[:2], cross_record)] if slabs else []):
-        rows = np.repeat(np.arange(nq), np.diff(offsets))
-        d = x[rows] - x[indices]
-        inside = np.sum(d * d, axis=1) < (h[rows] + h[indices]) ** 2
-        assert np.array_equal(kept.count, np.bincount(rows[inside], minlength=nq))
+    rows = np.repeat(np.arange(nq), np.diff(hoff))
+    d = x[rows] - x[hind]
+    inside = np.sum(d * d, axis=1) < (h[rows] + h[hind]) ** 2
+    assert np.array_equal(record.count, np.bincount(rows[inside], minlength=nq))
     for volume_rate in (False, True):
         ref = [np.zeros(nq), np.zeros(nq), np.zeros((nq, 3, 3)), np.zeros(nq)]
         equations.material_pass(0, dim, nq, off, ind, x, v, h, vo, rho, c, P, R, p,
@@ -242,8 +209,7 @@ def _compare(dim, options, full_L, *, n_chunks=None, slabs=False):
             out = [np.zeros(nq), np.zeros(nq), np.zeros((nq, 3, 3)), np.zeros(nq)]
             half_pairs.material_pass(0, dim, nq, hoff, hind, x, v, vo, m, rho, h, c, P, R,
                                      p, True, full_L, alpha, beta, use_R, n_exp, inv_wdp,
-                                     *out, volume_rate, buffers=buffers, record=rec,
-                                     cross=cross, cross_record=cross_record)
+                                     *out, volume_rate, buffers=buffers, record=rec)
             for a, b in zip(ref, out):  # work, deviatoric work, L, drho
                 assert _agree(a, b)
 

@@ -265,39 +265,3 @@ def test_drift_bound_in_claimed_chunks_equals_numpy(dim):
     empty = np.zeros((0, dim))
     assert neighbours._drift_bound_threads(2, 4, empty, empty, np.zeros(0), np.zeros(0),
                                            0) == (0.0, 0.0)
-
-
-def test_slab_order_splits_the_half_list_at_the_slabs_boundaries(monkeypatch):
-    """A 3-D cloud long in y in slab order: the slabs follow one another, the half list
-    keeps the pairs within a slab and the cross list those across (into the next slab
-    only), both lists together every pair once, and no particle has pairs across two
-    boundaries (two tasks would add to its row). A short cloud gets no slabs."""
-    monkeypatch.setattr(neighbours, "SLAB_CELLS", 3)
-    rng = np.random.default_rng(11)
-    x = rng.random((900, 3)) * [0.1, 1.0, 0.1]
-    h = np.full(900, 0.02) * (1.0 + 0.3 * rng.random(900))
-    n_owned = 860
-    order, slab = neighbours.cell_sort_order(x, h, n_owned, skin=0.006, slabs=True)
-    assert sorted(order[:n_owned]) == list(range(n_owned)) and slab is not None
-    x, h = x[order], h[order]
-    assert np.all(np.diff(slab) >= 0) and slab[-1] - slab[0] >= 4
-    vl = VerletList(skin_factor=0.3)
-    vl.build(x, h, n_owned, slab=slab)
-    offsets, indices, tasks = vl.cross
-    within = _pairs(vl.half_offsets, vl.half_indices)
-    across = _pairs(offsets, indices)
-    assert all(j >= n_owned or slab[i] == slab[j] for i, j in within)
-    assert across and all(j < n_owned and slab[j] == slab[i] + 1 for i, j in across)
-    assert not within & across
-    pairs = _brute(x[:n_owned], h[:n_owned], x, h, True)
-    assert {(i, j) for i, j in pairs if j > i} <= within | across
-    assert not {i for i, _ in across} & {j for _, j in across}
-    # each task: a slab's particles
-    for s in range(len(tasks) - 1):
-        assert np.all(slab[tasks[s]:tasks[s + 1]] == s)
-    # slab ids of other positions: pairs reach across two boundaries, refused
-    with pytest.raises(ValueError, match="across two slab boundaries"):
-        neighbours.split_at_slabs(vl.upper_offsets, vl.upper_indices, n_owned,
-                                  np.arange(n_owned) // 20)
-    short = x[:, [0, 2, 1]] * [1.0, 1.0, 0.1]
-    assert neighbours.cell_sort_order(short, h, n_owned, skin=0.006, slabs=True)[1] is None

@@ -4,10 +4,9 @@ import numpy as np
 import pytest
 
 from dolfinx_sph.materials.layout import P_RHO0
-from dolfinx_sph.sph import SPHSolver, Sources, box, neighbours
+from dolfinx_sph.sph import SPHSolver, Sources
 from dolfinx_sph.sph.equations import stress_terms, symmetric_size, unpack_symmetric
-from dolfinx_sph.sph.problems import (elastic_bar_1d, elastic_table, run_rubber_rings,
-                                      two_blocks_2d)
+from dolfinx_sph.sph.problems import elastic_bar_1d, run_rubber_rings, two_blocks_2d
 
 
 def _principal_stress_states(dim, rng):
@@ -110,39 +109,6 @@ def test_rebuilding_the_lists_between_steps_changes_only_round_off():
     for name in ("x", "v", "rho", "e", "S"):
         a, b = (getattr(s.ps, name)[: s.ps.n_owned][o] for s, o in zip((plain, rebuilt), order))
         assert np.abs(a - b).max() <= 1e-12 * np.abs(a).max(), name
-
-
-def _block_long_in_y(slab_cells, monkeypatch):
-    """A 3-D elastic block, 6 x 40 x 6 particles in random motion, its solver built with
-    slabs of slab_cells search cells."""
-    monkeypatch.setattr(neighbours, "SLAB_CELLS", slab_cells)
-    dx = 1.0e-3
-    ps = box([0.0] * 3, [6 * dx, 40 * dx, 6 * dx], dx, 2700.0, eta=1.2)
-    ps.v[:] = 20.0 * np.random.default_rng(4).standard_normal(ps.v.shape)
-    return SPHSolver(ps, elastic_table(2700.0, 68.6e9, 26.3e9), alpha=1.0, beta=2.0)
-
-
-def test_slabs_change_only_round_off(monkeypatch):
-    """The solver in slab order, the pairs across the slabs in a pass of their own (slabs
-    of two cells: the most boundaries), moves the particles as the solver without slabs
-    to round-off, over rebuilds and filters of the lists."""
-    plain = _block_long_in_y(10**6, monkeypatch)
-    slabbed = _block_long_in_y(2, monkeypatch)
-    assert plain.neighbours.cross is None
-    dt = plain.stable_dt()
-    for k in range(30):
-        plain.step(dt)
-        slabbed.step(dt)
-        if k % 10 == 4:
-            slabbed.rebuild_neighbours()
-    nb = slabbed.neighbours
-    assert nb.cross is not None and nb.cross[1].shape[0] > 0.1 * nb.half_indices.shape[0]
-    assert nb.n_builds >= 4 and nb.n_filters > nb.n_builds
-    order = [np.argsort(s.ps.gid[: s.ps.n_owned]) for s in (plain, slabbed)]
-    for name in ("x", "v", "rho", "e", "S"):
-        a, b = (getattr(s.ps, name)[: s.ps.n_owned][o] for s, o in zip((plain, slabbed), order))
-        assert np.abs(a - b).max() <= 1e-12 * np.abs(a).max(), name
-    assert np.abs(plain.ps.S).max() > 1e6  # the block is strained
 
 
 def test_time_step_is_the_smaller_bound_and_nan_states_are_refused():

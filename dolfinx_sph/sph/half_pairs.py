@@ -91,10 +91,6 @@ class PairRecord:
 _NO_RECORD = (np.zeros(0, dtype=PAIR_INDEX), np.zeros(0), np.zeros(0),
               np.zeros(0, dtype=np.int64))
 
-#: Cross-list arguments (offsets, indices, tasks) of a half list without slabs: no task.
-_NO_CROSS = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=PAIR_INDEX),
-             np.zeros(1, dtype=np.int64))
-
 
 def rate_columns(dim):
     """Where the material pass's sums start in a row of :attr:`ScatterBuffers.rates`:
@@ -157,9 +153,6 @@ class ChunkLayout:
         reach = np.maximum.accumulate(self.tops)
         self.lowest = np.minimum(np.searchsorted(reach, self.bounds[:-1], side="right"),
                                  np.arange(n_chunks)).astype(np.int64)
-        # each particle's row in its own chunk: where the pairs across slabs add to it
-        self.home = np.arange(n_query, dtype=np.int64) + np.repeat(
-            self.base[:-1] - self.bounds[:-1], np.diff(self.bounds))
 
     def fits(self, indices, n_chunks):
         return self.indices is indices and self.tops.shape[0] == n_chunks
@@ -254,140 +247,14 @@ def force_kernel(kind, dim, viscous, stress_exponent, conduction, xsph):
     pair_rows = stack_rows(at_xsph + dim, BLOCK)
 
     @specialisation(_flag_tag(kind, dim, stress_exponent, viscous=viscous,
-                              conduction=conduction, xsph=xsph) + "_particle",
-                    inline="always", **VECTOR_LOOP)
-    def particle(i, first, last, indices, row0, top, home, crossing, x, v, m, rho, h, c, P,
-                 R, e, p, alpha, beta, inv_wdp, alpha_u, rows, f_buf, de_buf, xs_buf,
-                 pair_j, pair_F, pair_Pi, pair_count):
-        """Particle i's pairs in slots first to last of ``indices``: its own sums into its row,
-        each neighbour's opposite term into the neighbour's row (``row0 + min(j, top)``,
-        or ``home[j]`` when ``crossing``), the pairs inside the support recorded from
-        slot first."""
-        norm = kernel_norm(kind, dim)
-        mi = m[i]
-        xi0, xi1, xi2 = _coordinates(x, i, dim)
-        vi0, vi1, vi2 = _coordinates(v, i, dim)
-        hi = h[i]
-        ci = c[i]
-        rhoi = rho[i]
-        pi00, pi11, pi22, pi01, pi02, pi12 = _upper(dim, P, i)
-        f0 = f1 = f2 = 0.0
-        heat = 0.0
-        s0 = s1 = s2 = 0.0
-        found = first
-        for start in range(first, last, BLOCK):
-            n = min(BLOCK, last - start)
-            # (a loop over range(n) with unsigned indices: over range(start, stop)
-            # the vectoriser gives up on the loop variable)
-            for kq in range(n):
-                col = np.uint64(kq)
-                j = np.uint64(indices[np.uint64(start + kq)])
-                d0 = xi0 - x[j, 0]
-                d1 = xi1 - x[j, 1] if dim >= 2 else 0.0
-                d2 = xi2 - x[j, 2] if dim == 3 else 0.0
-                r2 = d0 * d0 + d1 * d1 + d2 * d2
-                hij = 0.5 * (hi + h[j])
-                vd0 = vi0 - v[j, 0]
-                vd1 = vi1 - v[j, 1] if dim >= 2 else 0.0
-                vd2 = vi2 - v[j, 2] if dim == 3 else 0.0
-                rhom = 0.5 * (rhoi + rho[j])
-                q, F, visc = _pair_terms(kind, dim, norm, r2, hij, viscous, alpha,
-                                         beta, vd0 * d0 + vd1 * d1 + vd2 * d2,
-                                         0.5 * (ci + c[j]) if viscous else 0.0,
-                                         rhom)
-                inside = r2 < _SUPPORT2 * hij * hij  # else one of the skin's pairs
-                F = F if inside else 0.0
-                # (P_i + P_j) . x_ij from the packed entries
-                q00, q11, q22, q01, q02, q12 = _upper(dim, P, j)
-                t0, t1, t2 = _sym_matvec(pi00 + q00, pi11 + q11, pi22 + q22,
-                                         pi01 + q01, pi02 + q02, pi12 + q12,
-                                         d0, d1, d2)
-                if use_R:
-                    fn = _stress_factor(kind, dim, q, inv_wdp, stress_exponent)
-                    u0, u1, u2 = _matvec(dim, R, i, d0, d1, d2)
-                    w0, w1, w2 = _matvec(dim, R, j, d0, d1, d2)
-                    t0 += fn * (u0 + w0)
-                    t1 += fn * (u1 + w1)
-                    t2 += fn * (u2 + w2)
-                if viscous:
-                    t0 -= visc * d0
-                    t1 -= visc * d1
-                    t2 -= visc * d2
-                    rows[at_F + 1, col] = visc
-                mj = m[j]
-                pair = mi * mj * F  # the force on i is pair * t, on j its negative
-                g0 = pair * t0
-                f0 += g0
-                rows[0, col] = g0
-                if dim >= 2:
-                    g1 = pair * t1
-                    f1 += g1
-                    rows[1, col] = g1
-                if dim == 3:
-                    g2 = pair * t2
-                    f2 += g2
-                    rows[2, col] = g2
-                rows[at_F, col] = F
-                if conduction:
-                    vsig = math.sqrt(abs(p[i] - p[j]) / rhom)
-                    flux = alpha_u * vsig * (e[i] - e[j]) / rhom * F * math.sqrt(r2)
-                    heat += mj * flux
-                    rows[at_heat, col] = mi * flux
-                if xsph:
-                    w = norm / (hij ** dim) * shape(kind, dim, q) / rhom
-                    w = w if inside else 0.0
-                    s0 -= mj * w * vd0
-                    rows[at_xsph, col] = mi * w * vd0
-                    if dim >= 2:
-                        s1 -= mj * w * vd1
-                        rows[at_xsph + 1, col] = mi * w * vd1
-                    if dim == 3:
-                        s2 -= mj * w * vd2
-                        rows[at_xsph + 2, col] = mi * w * vd2
-            for kq in range(n):
-                col = np.uint64(kq)
-                j = indices[np.uint64(start + kq)]
-                # (unsigned: no wraparound test)
-                r = np.uint64(home[j] if crossing else row0 + min(j, top))
-                for a in range(dim):
-                    f_buf[r, a] -= rows[a, col]
-                if conduction:
-                    de_buf[r, 0] -= rows[at_heat, col]
-                if xsph:
-                    for a in range(dim):
-                        xs_buf[r, a] += rows[at_xsph + a, col]
-                # written at every pair, kept (found moves on) inside the support
-                F = rows[at_F, col]
-                stream_store(pair_j, found, j)
-                stream_store(pair_F, found, F)
-                if viscous:
-                    stream_store(pair_Pi, found, rows[at_F + 1, col])
-                found += 1 if F != 0.0 else 0
-        pair_count[i] = found - first
-        own = home[i] if crossing else row0 + i
-        f_buf[own, 0] += f0
-        if dim >= 2:
-            f_buf[own, 1] += f1
-        if dim == 3:
-            f_buf[own, 2] += f2
-        if conduction:
-            de_buf[own, 0] += heat
-        if xsph:
-            xs_buf[own, 0] += s0
-            if dim >= 2:
-                xs_buf[own, 1] += s1
-            if dim == 3:
-                xs_buf[own, 2] += s2
-
-    @specialisation(_flag_tag(kind, dim, stress_exponent, viscous=viscous,
                               conduction=conduction, xsph=xsph), parallel=True, **VECTOR_LOOP)
     def force_pass(threads, offsets, indices, bounds, tops, base, lowest, x, v, m, rho, h,
                    c, P, R, e, p, alpha, beta, inv_wdp, xsph_eps, alpha_u,
                    acc, de, xsph_out, f_buf, de_buf, xs_buf,
-                   pair_j, pair_F, pair_Pi, pair_count, cross_offsets, cross_indices, tasks,
-                   home, cross_j, cross_F, cross_Pi, cross_count):
+                   pair_j, pair_F, pair_Pi, pair_count):
+        norm = kernel_norm(kind, dim)
         n_chunks = bounds.shape[0] - 1
-        claimed = np.zeros(3, dtype=np.int64)  # chunks or tasks taken so far, per loop
+        claimed = np.zeros(2, dtype=np.int64)  # chunks taken so far, per loop
         for _thread in prange(min(threads, n_chunks)):
             rows = pair_rows()
             while True:
@@ -405,30 +272,120 @@ def force_kernel(kind, dim, viscous, stress_exponent, conduction, xsph):
                 top = tops[t]
                 row0 = base[t] - bounds[t]  # particle j's row: row0 + min(j, top)
                 for i in range(bounds[t], bounds[t + 1]):
-                    particle(i, offsets[i], offsets[i + 1], indices, row0, top, home, False, x,
-                             v, m, rho, h, c, P, R, e, p, alpha, beta, inv_wdp, alpha_u, rows,
-                             f_buf, de_buf, xs_buf, pair_j, pair_F, pair_Pi, pair_count)
+                    mi = m[i]
+                    xi0, xi1, xi2 = _coordinates(x, i, dim)
+                    vi0, vi1, vi2 = _coordinates(v, i, dim)
+                    hi = h[i]
+                    ci = c[i]
+                    rhoi = rho[i]
+                    pi00, pi11, pi22, pi01, pi02, pi12 = _upper(dim, P, i)
+                    f0 = f1 = f2 = 0.0
+                    heat = 0.0
+                    s0 = s1 = s2 = 0.0
+                    found = offsets[i]
+                    for start in range(offsets[i], offsets[i + 1], BLOCK):
+                        n = min(BLOCK, offsets[i + 1] - start)
+                        # (a loop over range(n) with unsigned indices: over range(start, stop)
+                        # the vectoriser gives up on the loop variable)
+                        for kq in range(n):
+                            col = np.uint64(kq)
+                            j = np.uint64(indices[np.uint64(start + kq)])
+                            d0 = xi0 - x[j, 0]
+                            d1 = xi1 - x[j, 1] if dim >= 2 else 0.0
+                            d2 = xi2 - x[j, 2] if dim == 3 else 0.0
+                            r2 = d0 * d0 + d1 * d1 + d2 * d2
+                            hij = 0.5 * (hi + h[j])
+                            vd0 = vi0 - v[j, 0]
+                            vd1 = vi1 - v[j, 1] if dim >= 2 else 0.0
+                            vd2 = vi2 - v[j, 2] if dim == 3 else 0.0
+                            rhom = 0.5 * (rhoi + rho[j])
+                            q, F, visc = _pair_terms(kind, dim, norm, r2, hij, viscous, alpha,
+                                                     beta, vd0 * d0 + vd1 * d1 + vd2 * d2,
+                                                     0.5 * (ci + c[j]) if viscous else 0.0,
+                                                     rhom)
+                            inside = r2 < _SUPPORT2 * hij * hij  # else one of the skin's pairs
+                            F = F if inside else 0.0
+                            # (P_i + P_j) . x_ij from the packed entries
+                            q00, q11, q22, q01, q02, q12 = _upper(dim, P, j)
+                            t0, t1, t2 = _sym_matvec(pi00 + q00, pi11 + q11, pi22 + q22,
+                                                     pi01 + q01, pi02 + q02, pi12 + q12,
+                                                     d0, d1, d2)
+                            if use_R:
+                                fn = _stress_factor(kind, dim, q, inv_wdp, stress_exponent)
+                                u0, u1, u2 = _matvec(dim, R, i, d0, d1, d2)
+                                w0, w1, w2 = _matvec(dim, R, j, d0, d1, d2)
+                                t0 += fn * (u0 + w0)
+                                t1 += fn * (u1 + w1)
+                                t2 += fn * (u2 + w2)
+                            if viscous:
+                                t0 -= visc * d0
+                                t1 -= visc * d1
+                                t2 -= visc * d2
+                                rows[at_F + 1, col] = visc
+                            mj = m[j]
+                            pair = mi * mj * F  # the force on i is pair * t, on j its negative
+                            g0 = pair * t0
+                            f0 += g0
+                            rows[0, col] = g0
+                            if dim >= 2:
+                                g1 = pair * t1
+                                f1 += g1
+                                rows[1, col] = g1
+                            if dim == 3:
+                                g2 = pair * t2
+                                f2 += g2
+                                rows[2, col] = g2
+                            rows[at_F, col] = F
+                            if conduction:
+                                vsig = math.sqrt(abs(p[i] - p[j]) / rhom)
+                                flux = alpha_u * vsig * (e[i] - e[j]) / rhom * F * math.sqrt(r2)
+                                heat += mj * flux
+                                rows[at_heat, col] = mi * flux
+                            if xsph:
+                                w = norm / (hij ** dim) * shape(kind, dim, q) / rhom
+                                w = w if inside else 0.0
+                                s0 -= mj * w * vd0
+                                rows[at_xsph, col] = mi * w * vd0
+                                if dim >= 2:
+                                    s1 -= mj * w * vd1
+                                    rows[at_xsph + 1, col] = mi * w * vd1
+                                if dim == 3:
+                                    s2 -= mj * w * vd2
+                                    rows[at_xsph + 2, col] = mi * w * vd2
+                        for kq in range(n):
+                            col = np.uint64(kq)
+                            j = indices[np.uint64(start + kq)]
+                            r = np.uint64(row0 + min(j, top))  # (unsigned: no wraparound test)
+                            for a in range(dim):
+                                f_buf[r, a] -= rows[a, col]
+                            if conduction:
+                                de_buf[r, 0] -= rows[at_heat, col]
+                            if xsph:
+                                for a in range(dim):
+                                    xs_buf[r, a] += rows[at_xsph + a, col]
+                            # written at every pair, kept (found moves on) inside the support
+                            F = rows[at_F, col]
+                            stream_store(pair_j, found, j)
+                            stream_store(pair_F, found, F)
+                            if viscous:
+                                stream_store(pair_Pi, found, rows[at_F + 1, col])
+                            found += 1 if F != 0.0 else 0
+                    pair_count[i] = found - offsets[i]
+                    own = row0 + i
+                    f_buf[own, 0] += f0
+                    if dim >= 2:
+                        f_buf[own, 1] += f1
+                    if dim == 3:
+                        f_buf[own, 2] += f2
+                    if conduction:
+                        de_buf[own, 0] += heat
+                    if xsph:
+                        xs_buf[own, 0] += s0
+                        if dim >= 2:
+                            xs_buf[own, 1] += s1
+                        if dim == 3:
+                            xs_buf[own, 2] += s2
             store_fence()  # the record's stores reach memory before the material pass
-        # the pairs across the slabs' boundaries, a slab's particles a task, into each
-        # particle's row of its own chunk (home): no two tasks reach one particle
-        n_tasks = tasks.shape[0] - 1
-        if n_tasks > 0:
-            for _thread in prange(min(threads, n_tasks)):
-                rows = pair_rows()
-                while True:
-                    b = claim(claimed, 2)
-                    if b >= n_tasks:
-                        break
-                    for i in range(tasks[b], tasks[b + 1]):
-                        # only particles with pairs across: the others may be another
-                        # task's neighbours, whose rows it is adding to
-                        if cross_offsets[i + 1] == cross_offsets[i]:
-                            continue
-                        particle(i, cross_offsets[i], cross_offsets[i + 1], cross_indices, 0,
-                                 0, home, True, x, v, m, rho, h, c, P, R, e, p, alpha, beta,
-                                 inv_wdp, alpha_u, rows, f_buf, de_buf, xs_buf, cross_j,
-                                 cross_F, cross_Pi, cross_count)
-                store_fence()
         # each particle's rows of the chunks that reach it (ChunkLayout)
         for _thread in prange(min(threads, n_chunks)):
             while True:
@@ -478,214 +435,15 @@ def material_kernel(kind, dim, do_work, full_L, viscous_work, stress_exponent, v
     sum_row = stack_rows(width, 1)  # a particle's sums over the chunks
 
     @specialisation(_flag_tag(kind, dim, stress_exponent, work=do_work, L=full_L,
-                              viscous=viscous_work, volume=volume_rate, recorded=recorded)
-                    + "_particle", inline="always", **VECTOR_LOOP)
-    def particle(i, first, last, indices, row0, top, home, crossing, x, v, vo, m, rho, vol,
-                 h, c, P, R, alpha, beta, inv_wdp, rows, rates, pair_j, pair_F, pair_Pi,
-                 pair_count):
-        """Particle i's pairs in slots first to last of ``indices`` (or its recorded
-        pairs from slot first): its own rates into its row, each neighbour's into the
-        neighbour's row (``row0 + min(j, top)``, or ``home[j]`` when ``crossing``)."""
-        norm = kernel_norm(kind, dim)
-        mi = m[i]
-        rhoi = rho[i]
-        vol_i = vol[i]
-        xi0, xi1, xi2 = _coordinates(x, i, dim)
-        vi0, vi1, vi2 = _coordinates(v, i, dim)
-        voi0, voi1, voi2 = _coordinates(vo, i, dim)
-        hi = h[i]
-        ci = c[i]
-        # G = sum_j (m_j/rho_j) F (v_j - v_i) (x) x_ij
-        g00 = g01 = g02 = g10 = g11 = g12 = g20 = g21 = g22 = 0.0
-        dr = 0.0
-        wk = 0.0
-        # the symmetric M_i: 00, 11, 22, then 01, 02, 12 (2-D: 00, 11, 01)
-        m00 = m11 = m22 = m01 = m02 = m12 = 0.0
-        stop = first + pair_count[i] if recorded else last
-        for start in range(first, stop, BLOCK):
-            n = min(BLOCK, stop - start)
-            for kq in range(n):
-                col = np.uint64(kq)
-                ku = np.uint64(start + kq)
-                j = np.uint64(pair_j[ku] if recorded else indices[ku])
-                d0 = xi0 - x[j, 0]
-                d1 = xi1 - x[j, 1] if dim >= 2 else 0.0
-                d2 = xi2 - x[j, 2] if dim == 3 else 0.0
-                r2 = d0 * d0 + d1 * d1 + d2 * d2
-                # the force pass's relative velocity (the pair work's other half)
-                o0 = voi0 - vo[j, 0] if do_work else 0.0
-                o1 = voi1 - vo[j, 1] if do_work and dim >= 2 else 0.0
-                o2 = voi2 - vo[j, 2] if do_work and dim == 3 else 0.0
-                if recorded:
-                    F = pair_F[ku]
-                    q = math.sqrt(r2) / (0.5 * (hi + h[j])) if use_R else 0.0
-                    visc = pair_Pi[ku] if viscous_work else 0.0
-                else:
-                    hij = 0.5 * (hi + h[j])
-                    # the viscosity of the force pass's velocities (for its work)
-                    q, F, visc = _pair_terms(
-                        kind, dim, norm, r2, hij, viscous_work, alpha, beta,
-                        o0 * d0 + o1 * d1 + o2 * d2,
-                        0.5 * (ci + c[j]) if viscous_work else 0.0,
-                        0.5 * (rhoi + rho[j]))
-                    F = F if r2 < _SUPPORT2 * hij * hij else 0.0
-                mj = m[j]
-                vol_j = vol[j]
-                u0 = v[j, 0] - vi0
-                u1 = v[j, 1] - vi1 if dim >= 2 else 0.0
-                u2 = v[j, 2] - vi2 if dim == 3 else 0.0
-                # the pair's divergence term, the same for both particles
-                div = F * (u0 * d0 + u1 * d1 + u2 * d2)
-                if volume_rate:
-                    dr -= vol_j * div
-                    rows[0, col] = -vol_i * div
-                else:
-                    dr -= mj * div
-                    rows[0, col] = -mi * div
-                if full_L:
-                    # (v_j - v_i) (x) x_ij F is also j's term: both factors change
-                    # sign
-                    e00 = F * u0 * d0
-                    g00 += vol_j * e00
-                    rows[grad_at, col] = vol_i * e00
-                    if dim >= 2:
-                        e01 = F * u0 * d1
-                        e10 = F * u1 * d0
-                        e11 = F * u1 * d1
-                        g01 += vol_j * e01
-                        g10 += vol_j * e10
-                        g11 += vol_j * e11
-                        rows[grad_at + 1, col] = vol_i * e01
-                        rows[grad_at + dim, col] = vol_i * e10
-                        rows[grad_at + dim + 1, col] = vol_i * e11
-                    if dim == 3:
-                        e02 = F * u0 * d2
-                        e12 = F * u1 * d2
-                        e20 = F * u2 * d0
-                        e21 = F * u2 * d1
-                        e22 = F * u2 * d2
-                        g02 += vol_j * e02
-                        g12 += vol_j * e12
-                        g20 += vol_j * e20
-                        g21 += vol_j * e21
-                        g22 += vol_j * e22
-                        rows[grad_at + 2, col] = vol_i * e02
-                        rows[grad_at + dim + 2, col] = vol_i * e12
-                        rows[grad_at + 2 * dim, col] = vol_i * e20
-                        rows[grad_at + 2 * dim + 1, col] = vol_i * e21
-                        rows[grad_at + 2 * dim + 2, col] = vol_i * e22
-                wpj = 0.0
-                if do_work:
-                    # vbar_j - vbar_i: with x_ij, j's term too
-                    w0 = 0.5 * (u0 - o0)
-                    w1 = 0.5 * (u1 - o1)
-                    w2 = 0.5 * (u2 - o2)
-                    mFj = mj * F
-                    mFi = mi * F
-                    c00 = w0 * d0
-                    wx = c00
-                    m00 += mFj * c00
-                    rows[work_at, col] = mFi * c00
-                    if dim >= 2:
-                        c11 = w1 * d1
-                        c01 = w0 * d1 + w1 * d0
-                        wx += c11
-                        m11 += mFj * c11
-                        m01 += mFj * c01
-                        rows[work_at + 1, col] = mFi * c11
-                        rows[work_at + (2 if dim == 2 else 3), col] = mFi * c01
-                    if dim == 3:
-                        c22 = w2 * d2
-                        c02 = w0 * d2 + w2 * d0
-                        c12 = w1 * d2 + w2 * d1
-                        wx += c22
-                        m22 += mFj * c22
-                        m02 += mFj * c02
-                        m12 += mFj * c12
-                        rows[work_at + 2, col] = mFi * c22
-                        rows[work_at + 4, col] = mFi * c02
-                        rows[work_at + 5, col] = mFi * c12
-                    if use_R or viscous_work:
-                        wpi = 0.0
-                        if use_R:
-                            fn = _stress_factor(kind, dim, q, inv_wdp,
-                                                stress_exponent)
-                            a0, a1, a2 = _matvec(dim, R, i, d0, d1, d2)
-                            b0, b1, b2 = _matvec(dim, R, j, d0, d1, d2)
-                            wpi += fn * (w0 * a0 + w1 * a1 + w2 * a2)
-                            wpj += fn * (w0 * b0 + w1 * b1 + w2 * b2)
-                        if viscous_work:
-                            wpi -= 0.5 * visc * wx
-                            wpj -= 0.5 * visc * wx
-                        wk += mFj * wpi
-                        wpj *= mFi
-                else:
-                    for a in range(work_at, work_at + n_sym):
-                        rows[a, col] = 0.0
-                rows[1, col] = wpj
-            for kq in range(n):
-                col = np.uint64(kq)
-                ku = np.uint64(start + kq)
-                jr = pair_j[ku] if recorded else indices[ku]
-                r = np.uint64(home[jr] if crossing else row0 + min(jr, top))
-                # column by column: a loop over the columns took a third longer
-                # (LLVM vectorised it across the stack rows' stride)
-                rates[r, 0] += rows[0, col]
-                rates[r, 1] += rows[1, col]
-                rates[r, work_at] += rows[work_at, col]
-                if dim >= 2:
-                    rates[r, work_at + 1] += rows[work_at + 1, col]
-                    rates[r, work_at + 2] += rows[work_at + 2, col]
-                if dim == 3:
-                    rates[r, work_at + 3] += rows[work_at + 3, col]
-                    rates[r, work_at + 4] += rows[work_at + 4, col]
-                    rates[r, work_at + 5] += rows[work_at + 5, col]
-                if full_L:
-                    rates[r, grad_at] += rows[grad_at, col]
-                    if dim >= 2:
-                        rates[r, grad_at + 1] += rows[grad_at + 1, col]
-                        rates[r, grad_at + 2] += rows[grad_at + 2, col]
-                        rates[r, grad_at + 3] += rows[grad_at + 3, col]
-                    if dim == 3:
-                        rates[r, grad_at + 4] += rows[grad_at + 4, col]
-                        rates[r, grad_at + 5] += rows[grad_at + 5, col]
-                        rates[r, grad_at + 6] += rows[grad_at + 6, col]
-                        rates[r, grad_at + 7] += rows[grad_at + 7, col]
-                        rates[r, grad_at + 8] += rows[grad_at + 8, col]
-        own = home[i] if crossing else row0 + i
-        rates[own, 0] += dr
-        rates[own, 1] += wk
-        if do_work:
-            rates[own, work_at] += m00
-            if dim >= 2:
-                rates[own, work_at + 1] += m11
-                rates[own, work_at + (2 if dim == 2 else 3)] += m01
-            if dim == 3:
-                rates[own, work_at + 2] += m22
-                rates[own, work_at + 4] += m02
-                rates[own, work_at + 5] += m12
-        if full_L:
-            rates[own, grad_at] += g00
-            if dim >= 2:
-                rates[own, grad_at + 1] += g01
-                rates[own, grad_at + dim] += g10
-                rates[own, grad_at + dim + 1] += g11
-            if dim == 3:
-                rates[own, grad_at + 2] += g02
-                rates[own, grad_at + dim + 2] += g12
-                rates[own, grad_at + 2 * dim] += g20
-                rates[own, grad_at + 2 * dim + 1] += g21
-                rates[own, grad_at + 2 * dim + 2] += g22
-
-    @specialisation(_flag_tag(kind, dim, stress_exponent, work=do_work, L=full_L,
                               viscous=viscous_work, volume=volume_rate, recorded=recorded),
                     parallel=True, **VECTOR_LOOP)
     def material_pass(threads, offsets, indices, bounds, tops, base, lowest, x, v, vo, m,
                       rho, vol, h, c, P, R, p, alpha, beta, inv_wdp, work, work_dev, L, drho,
-                      rates, pair_j, pair_F, pair_Pi, pair_count, cross_offsets,
-                      cross_indices, tasks, home, cross_j, cross_F, cross_Pi, cross_count):
+                      rates,
+                      pair_j, pair_F, pair_Pi, pair_count):
+        norm = kernel_norm(kind, dim)
         n_chunks = bounds.shape[0] - 1
-        claimed = np.zeros(3, dtype=np.int64)  # chunks or tasks taken so far, per loop
+        claimed = np.zeros(2, dtype=np.int64)  # chunks taken so far, per loop
         for _thread in prange(min(threads, n_chunks)):
             rows = pair_rows()
             while True:
@@ -698,25 +456,194 @@ def material_kernel(kind, dim, do_work, full_L, viscous_work, stress_exponent, v
                 top = tops[t]
                 row0 = base[t] - bounds[t]  # particle j's row: row0 + min(j, top)
                 for i in range(bounds[t], bounds[t + 1]):
-                    particle(i, offsets[i], offsets[i + 1], indices, row0, top, home, False, x,
-                             v, vo, m, rho, vol, h, c, P, R, alpha, beta, inv_wdp, rows,
-                             rates, pair_j, pair_F, pair_Pi, pair_count)
-        # the pairs across the slabs' boundaries (as in force_kernel)
-        n_tasks = tasks.shape[0] - 1
-        if n_tasks > 0:
-            for _thread in prange(min(threads, n_tasks)):
-                rows = pair_rows()
-                while True:
-                    b = claim(claimed, 2)
-                    if b >= n_tasks:
-                        break
-                    for i in range(tasks[b], tasks[b + 1]):
-                        if cross_offsets[i + 1] == cross_offsets[i]:  # (as in force_kernel)
-                            continue
-                        particle(i, cross_offsets[i], cross_offsets[i + 1], cross_indices, 0,
-                                 0, home, True, x, v, vo, m, rho, vol, h, c, P, R, alpha,
-                                 beta, inv_wdp, rows, rates, cross_j, cross_F, cross_Pi,
-                                 cross_count)
+                    mi = m[i]
+                    rhoi = rho[i]
+                    vol_i = vol[i]
+                    xi0, xi1, xi2 = _coordinates(x, i, dim)
+                    vi0, vi1, vi2 = _coordinates(v, i, dim)
+                    voi0, voi1, voi2 = _coordinates(vo, i, dim)
+                    hi = h[i]
+                    ci = c[i]
+                    # G = sum_j (m_j/rho_j) F (v_j - v_i) (x) x_ij
+                    g00 = g01 = g02 = g10 = g11 = g12 = g20 = g21 = g22 = 0.0
+                    dr = 0.0
+                    wk = 0.0
+                    # the symmetric M_i: 00, 11, 22, then 01, 02, 12 (2-D: 00, 11, 01)
+                    m00 = m11 = m22 = m01 = m02 = m12 = 0.0
+                    stop = offsets[i] + pair_count[i] if recorded else offsets[i + 1]
+                    for start in range(offsets[i], stop, BLOCK):
+                        n = min(BLOCK, stop - start)
+                        for kq in range(n):
+                            col = np.uint64(kq)
+                            ku = np.uint64(start + kq)
+                            j = np.uint64(pair_j[ku] if recorded else indices[ku])
+                            d0 = xi0 - x[j, 0]
+                            d1 = xi1 - x[j, 1] if dim >= 2 else 0.0
+                            d2 = xi2 - x[j, 2] if dim == 3 else 0.0
+                            r2 = d0 * d0 + d1 * d1 + d2 * d2
+                            # the force pass's relative velocity (the pair work's other half)
+                            o0 = voi0 - vo[j, 0] if do_work else 0.0
+                            o1 = voi1 - vo[j, 1] if do_work and dim >= 2 else 0.0
+                            o2 = voi2 - vo[j, 2] if do_work and dim == 3 else 0.0
+                            if recorded:
+                                F = pair_F[ku]
+                                q = math.sqrt(r2) / (0.5 * (hi + h[j])) if use_R else 0.0
+                                visc = pair_Pi[ku] if viscous_work else 0.0
+                            else:
+                                hij = 0.5 * (hi + h[j])
+                                # the viscosity of the force pass's velocities (for its work)
+                                q, F, visc = _pair_terms(
+                                    kind, dim, norm, r2, hij, viscous_work, alpha, beta,
+                                    o0 * d0 + o1 * d1 + o2 * d2,
+                                    0.5 * (ci + c[j]) if viscous_work else 0.0,
+                                    0.5 * (rhoi + rho[j]))
+                                F = F if r2 < _SUPPORT2 * hij * hij else 0.0
+                            mj = m[j]
+                            vol_j = vol[j]
+                            u0 = v[j, 0] - vi0
+                            u1 = v[j, 1] - vi1 if dim >= 2 else 0.0
+                            u2 = v[j, 2] - vi2 if dim == 3 else 0.0
+                            # the pair's divergence term, the same for both particles
+                            div = F * (u0 * d0 + u1 * d1 + u2 * d2)
+                            if volume_rate:
+                                dr -= vol_j * div
+                                rows[0, col] = -vol_i * div
+                            else:
+                                dr -= mj * div
+                                rows[0, col] = -mi * div
+                            if full_L:
+                                # (v_j - v_i) (x) x_ij F is also j's term: both factors change
+                                # sign
+                                e00 = F * u0 * d0
+                                g00 += vol_j * e00
+                                rows[grad_at, col] = vol_i * e00
+                                if dim >= 2:
+                                    e01 = F * u0 * d1
+                                    e10 = F * u1 * d0
+                                    e11 = F * u1 * d1
+                                    g01 += vol_j * e01
+                                    g10 += vol_j * e10
+                                    g11 += vol_j * e11
+                                    rows[grad_at + 1, col] = vol_i * e01
+                                    rows[grad_at + dim, col] = vol_i * e10
+                                    rows[grad_at + dim + 1, col] = vol_i * e11
+                                if dim == 3:
+                                    e02 = F * u0 * d2
+                                    e12 = F * u1 * d2
+                                    e20 = F * u2 * d0
+                                    e21 = F * u2 * d1
+                                    e22 = F * u2 * d2
+                                    g02 += vol_j * e02
+                                    g12 += vol_j * e12
+                                    g20 += vol_j * e20
+                                    g21 += vol_j * e21
+                                    g22 += vol_j * e22
+                                    rows[grad_at + 2, col] = vol_i * e02
+                                    rows[grad_at + dim + 2, col] = vol_i * e12
+                                    rows[grad_at + 2 * dim, col] = vol_i * e20
+                                    rows[grad_at + 2 * dim + 1, col] = vol_i * e21
+                                    rows[grad_at + 2 * dim + 2, col] = vol_i * e22
+                            wpj = 0.0
+                            if do_work:
+                                # vbar_j - vbar_i: with x_ij, j's term too
+                                w0 = 0.5 * (u0 - o0)
+                                w1 = 0.5 * (u1 - o1)
+                                w2 = 0.5 * (u2 - o2)
+                                mFj = mj * F
+                                mFi = mi * F
+                                c00 = w0 * d0
+                                wx = c00
+                                m00 += mFj * c00
+                                rows[work_at, col] = mFi * c00
+                                if dim >= 2:
+                                    c11 = w1 * d1
+                                    c01 = w0 * d1 + w1 * d0
+                                    wx += c11
+                                    m11 += mFj * c11
+                                    m01 += mFj * c01
+                                    rows[work_at + 1, col] = mFi * c11
+                                    rows[work_at + (2 if dim == 2 else 3), col] = mFi * c01
+                                if dim == 3:
+                                    c22 = w2 * d2
+                                    c02 = w0 * d2 + w2 * d0
+                                    c12 = w1 * d2 + w2 * d1
+                                    wx += c22
+                                    m22 += mFj * c22
+                                    m02 += mFj * c02
+                                    m12 += mFj * c12
+                                    rows[work_at + 2, col] = mFi * c22
+                                    rows[work_at + 4, col] = mFi * c02
+                                    rows[work_at + 5, col] = mFi * c12
+                                if use_R or viscous_work:
+                                    wpi = 0.0
+                                    if use_R:
+                                        fn = _stress_factor(kind, dim, q, inv_wdp,
+                                                            stress_exponent)
+                                        a0, a1, a2 = _matvec(dim, R, i, d0, d1, d2)
+                                        b0, b1, b2 = _matvec(dim, R, j, d0, d1, d2)
+                                        wpi += fn * (w0 * a0 + w1 * a1 + w2 * a2)
+                                        wpj += fn * (w0 * b0 + w1 * b1 + w2 * b2)
+                                    if viscous_work:
+                                        wpi -= 0.5 * visc * wx
+                                        wpj -= 0.5 * visc * wx
+                                    wk += mFj * wpi
+                                    wpj *= mFi
+                            else:
+                                for a in range(work_at, work_at + n_sym):
+                                    rows[a, col] = 0.0
+                            rows[1, col] = wpj
+                        for kq in range(n):
+                            col = np.uint64(kq)
+                            ku = np.uint64(start + kq)
+                            r = np.uint64(row0 + min(pair_j[ku] if recorded else indices[ku], top))
+                            # column by column: a loop over the columns took a third longer
+                            # (LLVM vectorised it across the stack rows' stride)
+                            rates[r, 0] += rows[0, col]
+                            rates[r, 1] += rows[1, col]
+                            rates[r, work_at] += rows[work_at, col]
+                            if dim >= 2:
+                                rates[r, work_at + 1] += rows[work_at + 1, col]
+                                rates[r, work_at + 2] += rows[work_at + 2, col]
+                            if dim == 3:
+                                rates[r, work_at + 3] += rows[work_at + 3, col]
+                                rates[r, work_at + 4] += rows[work_at + 4, col]
+                                rates[r, work_at + 5] += rows[work_at + 5, col]
+                            if full_L:
+                                rates[r, grad_at] += rows[grad_at, col]
+                                if dim >= 2:
+                                    rates[r, grad_at + 1] += rows[grad_at + 1, col]
+                                    rates[r, grad_at + 2] += rows[grad_at + 2, col]
+                                    rates[r, grad_at + 3] += rows[grad_at + 3, col]
+                                if dim == 3:
+                                    rates[r, grad_at + 4] += rows[grad_at + 4, col]
+                                    rates[r, grad_at + 5] += rows[grad_at + 5, col]
+                                    rates[r, grad_at + 6] += rows[grad_at + 6, col]
+                                    rates[r, grad_at + 7] += rows[grad_at + 7, col]
+                                    rates[r, grad_at + 8] += rows[grad_at + 8, col]
+                    own = row0 + i
+                    rates[own, 0] += dr
+                    rates[own, 1] += wk
+                    if do_work:
+                        rates[own, work_at] += m00
+                        if dim >= 2:
+                            rates[own, work_at + 1] += m11
+                            rates[own, work_at + (2 if dim == 2 else 3)] += m01
+                        if dim == 3:
+                            rates[own, work_at + 2] += m22
+                            rates[own, work_at + 4] += m02
+                            rates[own, work_at + 5] += m12
+                    if full_L:
+                        rates[own, grad_at] += g00
+                        if dim >= 2:
+                            rates[own, grad_at + 1] += g01
+                            rates[own, grad_at + dim] += g10
+                            rates[own, grad_at + dim + 1] += g11
+                        if dim == 3:
+                            rates[own, grad_at + 2] += g02
+                            rates[own, grad_at + dim + 2] += g12
+                            rates[own, grad_at + 2 * dim] += g20
+                            rates[own, grad_at + 2 * dim + 1] += g21
+                            rates[own, grad_at + 2 * dim + 2] += g22
         # each particle's rows of the chunks that reach it (ChunkLayout)
         for _thread in prange(min(threads, n_chunks)):
             total = sum_row()
@@ -769,22 +696,8 @@ def _layout_of(buffers, indices, n_query):
     return buffers.arrays()
 
 
-def _cross_arguments(cross, cross_record, buffers, *, recorded=True):
-    """The kernels' cross-list arguments: (offsets, indices, tasks, home) and the cross
-    record's arrays (none to read where the pass evaluates its lists)."""
-    if cross is None:
-        return (*_NO_CROSS, buffers.layout.home), _NO_RECORD
-    if not recorded:
-        return (*cross, buffers.layout.home), _NO_RECORD
-    if cross_record is None:
-        raise ValueError("half_pairs: a cross list needs its cross_record (a PairRecord "
-                         "over it), as the half list needs its record")
-    return (*cross, buffers.layout.home), cross_record.arrays()
-
-
 def force_pass(kind, dim, nq, offsets, indices, x, v, m, rho, h, c, P, R, e, p, alpha, beta,
-               use_R, n_exp, inv_wdp, xsph_eps, alpha_u, acc, de, xsph, *, buffers, record,
-               cross=None, cross_record=None):
+               use_R, n_exp, inv_wdp, xsph_eps, alpha_u, acc, de, xsph, *, buffers, record):
     """Momentum, conductivity and XSPH of the owned particles over a half list.
 
     As :func:`.equations.force_pass` over a particle set and itself, overwriting acc, de
@@ -796,23 +709,18 @@ def force_pass(kind, dim, nq, offsets, indices, x, v, m, rho, h, c, P, R, e, p, 
             (:meth:`ScatterBuffers.for_pass`).
         record: a :class:`PairRecord` over the half list to fill (the material pass at
             the same positions reads it).
-        cross: the pairs across the slabs' boundaries, (offsets, indices, tasks)
-            (:attr:`.neighbours.VerletList.cross`), or None where the half list holds
-            every pair.
-        cross_record: a :class:`PairRecord` over the cross list to fill.
     """
     layout = _layout_of(buffers, indices, nq)
-    cross_lists, cross_arrays = _cross_arguments(cross, cross_record, buffers)
     compiled = force_kernel(kind, dim, alpha > 0.0 or beta > 0.0, _exponent(use_R, n_exp),
                             alpha_u > 0.0, xsph_eps > 0.0)
     compiled(numba.get_num_threads(), offsets, indices, *layout, x, v, m, rho, h, c, P, R, e,
              p, alpha, beta, inv_wdp, xsph_eps, alpha_u, acc, de, xsph, buffers.force,
-             buffers.heat, buffers.xsph, *record.arrays(), *cross_lists, *cross_arrays)
+             buffers.heat, buffers.xsph, *record.arrays())
 
 
 def material_pass(kind, dim, nq, offsets, indices, x, v, vo, m, rho, h, c, P, R, p, do_work,
                   full_L, alpha, beta, use_R, n_exp, inv_wdp, work, work_dev, L, drho,
-                  volume_rate, *, buffers, record=None, cross=None, cross_record=None):
+                  volume_rate, *, buffers, record=None):
     """Pair work and kinematic rates of the owned particles over a half list.
 
     As :func:`.equations.material_pass` over a particle set and itself (x, vo: the force
@@ -823,12 +731,8 @@ def material_pass(kind, dim, nq, offsets, indices, x, v, vo, m, rho, h, c, P, R,
         buffers: the :class:`ScatterBuffers` of this pass, laid out for this list.
         record: the :class:`PairRecord` of :func:`force_pass` over the same
             half list and positions, or None to evaluate the list.
-        cross, cross_record: the pairs across the slabs' boundaries and their record, as
-            in :func:`force_pass` (the record None when ``record`` is).
     """
     layout = _layout_of(buffers, indices, nq)
-    cross_lists, cross_arrays = _cross_arguments(cross, cross_record, buffers,
-                                                 recorded=record is not None)
     viscous = alpha > 0.0 or beta > 0.0
     compiled = material_kernel(kind, dim, bool(do_work), bool(full_L), viscous and do_work,
                                _exponent(use_R and do_work, n_exp), bool(volume_rate),
@@ -836,5 +740,4 @@ def material_pass(kind, dim, nq, offsets, indices, x, v, vo, m, rho, h, c, P, R,
     # the volumes once per particle, not a division per pair
     compiled(numba.get_num_threads(), offsets, indices, *layout, x, v, vo, m, rho, m / rho,
              h, c, P, R, p, alpha, beta, inv_wdp, work, work_dev, L, drho, buffers.rates,
-             *(_NO_RECORD if record is None else record.arrays()), *cross_lists,
-             *cross_arrays)
+             *(_NO_RECORD if record is None else record.arrays()))

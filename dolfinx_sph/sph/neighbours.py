@@ -545,106 +545,21 @@ def transpose_csr(offsets, indices, n_cols):
     return t_off, rows
 
 
-#: Cells (of the search radius) along y in a slab of :func:`cell_sort_order`'s order with
-#: ``slabs=True``: 3-D particles spanning at least two slabs are ordered slab by slab,
-#: (z, y, x) within each. A particle's neighbours a cell layer on (z) are then a slab's
-#: layer away in memory, not the whole cloud's: the 1e6 block's neighbours within 6 600
-#: places (90th percentile) instead of 30 000, and its passes 0.92 of the time (the pairs
-#: across the slabs apart, :func:`split_at_slabs`; docs/sph.md, 2026-12-25). Eight cells
-#: were faster than four (more pairs across) in that probe.
-SLAB_CELLS = 8
-
-
-def cell_sort_order(x, h, n_owned, *, skin=0.0, slabs=False):
+def cell_sort_order(x, h, n_owned, *, skin=0.0):
     """Permutation that sorts owned particles, then ghosts, by cell (for memory locality).
 
     Owned particles stay first and ghosts after them; within each group particles are
-    ordered by the linear key of their search cell (z, y, x), in 3-D with ``slabs`` first
-    by slab (:data:`SLAB_CELLS` cells along y) where the particles span two or more.
-
-    Returns:
-        The permutation; with ``slabs``, (permutation, slab): each owned particle's slab
-        in the new order (non-decreasing), or None where there are no two slabs.
+    ordered by the linear key of their search cell.
     """
     n = x.shape[0]
     if n == 0:
-        order = np.zeros(0, dtype=np.int64)
-        return (order, None) if slabs else order
+        return np.zeros(0, dtype=np.int64)
     cell = SUPPORT * float(h.max()) + skin
     lo, ncell = _grid(x, n, cell)
     keys = _keys(np.ascontiguousarray(x), 0, n, lo, 1.0 / cell, ncell)
-    slab = None
-    if slabs and x.shape[1] == 3 and ncell[1] - 2 * _SUBCELLS >= 2 * SLAB_CELLS:
-        slab = (keys // ncell[0]) % ncell[1] // SLAB_CELLS
-        keys += slab * int(ncell[0] * ncell[1] * ncell[2])
     own = np.argsort(keys[:n_owned], kind="stable")
     ghost = n_owned + np.argsort(keys[n_owned:], kind="stable")
-    order = np.concatenate([own, ghost]).astype(np.int64)
-    if not slabs:
-        return order
-    return order, (None if slab is None else slab[own])
-
-
-@njit(cache=True)
-def _split_counts(offsets, indices, n_query, slab, counts):
-    for i in range(n_query):
-        across = 0
-        for k in range(offsets[i], offsets[i + 1]):
-            j = indices[k]
-            across += j < n_query and slab[j] != slab[i]
-        counts[i] = across
-
-
-@njit(cache=True)
-def _split_fill(offsets, indices, n_query, slab, in_offsets, in_indices, across_offsets,
-                across_indices):
-    """Fill both lists; False where a pair across skips a slab or a particle has pairs
-    across both of its slab's boundaries (two tasks would then add to its row)."""
-    side = np.zeros(n_query, dtype=np.int8)  # 1: pairs into the slab above, 2: below
-    apart = True
-    for i in range(n_query):
-        a = in_offsets[i]
-        b = across_offsets[i]
-        for k in range(offsets[i], offsets[i + 1]):
-            j = indices[k]
-            if j < n_query and slab[j] != slab[i]:
-                across_indices[b] = j
-                b += 1
-                apart &= slab[j] == slab[i] + 1 and side[i] != 2 and side[j] != 1
-                side[i] = 1
-                side[j] = 2
-            else:
-                in_indices[a] = j
-                a += 1
-    return apart
-
-
-def split_at_slabs(offsets, indices, n_query, slab):
-    """A half list (:func:`upper_pairs`) over particles in slab order, split in two: the
-    pairs within a slab (and those with ghosts), and the pairs across a slab's boundary
-    (both owned). Each list keeps the order of the pairs.
-
-    Returns:
-        (within offsets, within indices, across offsets, across indices, tasks): tasks
-        are the query bounds of the slabs (``tasks[s]`` to ``tasks[s + 1]``: slab s's
-        particles, whose pairs across reach slab s + 1 alone, j > i).
-    """
-    counts = np.empty(n_query, dtype=np.int64)
-    _split_counts(offsets, indices, n_query, slab, counts)
-    total = np.diff(offsets[:n_query + 1])
-    in_offsets = np.zeros(n_query + 1, dtype=np.int64)
-    np.cumsum(total - counts, out=in_offsets[1:])
-    across_offsets = np.zeros(n_query + 1, dtype=np.int64)
-    np.cumsum(counts, out=across_offsets[1:])
-    in_indices = np.empty(in_offsets[-1], dtype=indices.dtype)
-    across_indices = np.empty(across_offsets[-1], dtype=indices.dtype)
-    if not _split_fill(offsets, indices, n_query, slab, in_offsets, in_indices,
-                       across_offsets, across_indices):
-        raise ValueError(f"split_at_slabs: pairs reach across two slab boundaries; give "
-                         f"slabs of {SLAB_CELLS} search cells from cell_sort_order at the "
-                         f"positions of this list's build")
-    tasks = np.searchsorted(slab, np.arange(int(slab[-1]) + 2)).astype(np.int64)
-    return in_offsets, in_indices, across_offsets, across_indices, tasks
+    return np.concatenate([own, ghost]).astype(np.int64)
 
 
 @njit(parallel=True, cache=True)
@@ -842,15 +757,10 @@ class VerletList:
     Attributes:
         offsets, indices: the gather-form CSR list of the owned particles over owned and
             ghost particles (pairs within the kernel support plus :attr:`skin`).
-        upper_offsets, upper_indices: its pairs once each (``j > i``, ghosts kept),
-            with slabs those within a slab; cross_upper: with slabs, the pairs across
-            (offsets, indices, tasks), else None.
+        upper_offsets, upper_indices: its pairs once each (``j > i``, ghosts kept).
         half_offsets, half_indices: those within the support plus :attr:`half_skin`, for
             the scatter-form passes of :mod:`.half_pairs` (the upper list itself while
-            the half skin is the whole skin); built with slabs (:meth:`build`), only the
-            pairs within a slab.
-        cross: with slabs, the pairs across the slabs' boundaries with the same skin as
-            (offsets, indices, tasks) (:func:`split_at_slabs`); else None.
+            the half skin is the whole skin).
         n_builds, n_filters: builds of the full list and filters of the half list so far
             (a build filters too).
     """
@@ -869,7 +779,6 @@ class VerletList:
         self.indices = None
         self.upper_offsets = self.upper_indices = None
         self.half_offsets = self.half_indices = None
-        self.cross = self.cross_upper = None
         self.n_builds = 0
         self.n_filters = 0
         self._x_ref = self._h_ref = None  # at the build
@@ -918,13 +827,8 @@ class VerletList:
         The list holds every pair while this is at most :attr:`skin`."""
         return _drift(x, self._x_ref, h, self._h_ref)
 
-    def build(self, x, h, n_query, *, slab=None):
+    def build(self, x, h, n_query):
         """Build the lists of the first n_query points over all points of x.
-
-        Args:
-            slab: each query point's slab from :func:`cell_sort_order` (``slabs=True``) at
-                these positions and with this list's skin, or None: the half list is then
-                split at the slabs' boundaries (:attr:`cross`).
 
         Raises:
             ValueError: more points than the half lists' indices hold.
@@ -934,11 +838,6 @@ class VerletList:
         self.offsets, self.indices = neighbour_pairs(x, h, n_query=n_query, skin=self.skin)
         self.upper_offsets, self.upper_indices = upper_pairs(self.offsets, self.indices,
                                                              n_query)
-        self.cross_upper = None
-        if slab is not None:
-            (self.upper_offsets, self.upper_indices, *across) = split_at_slabs(
-                self.upper_offsets, self.upper_indices, n_query, slab)
-            self.cross_upper = tuple(across)
         self._x_ref = x.copy()
         self._h_ref = h.copy()
         self._n_query = n_query
@@ -956,11 +855,6 @@ class VerletList:
                 skin=self.half_skin)
         else:
             self.half_offsets, self.half_indices = self.upper_offsets, self.upper_indices
-        self.cross = self.cross_upper
-        if self.cross_upper is not None and self.half_skin < self.skin:
-            offsets, indices, tasks = self.cross_upper
-            self.cross = (*pairs_within(offsets, indices, self._n_query, x, h,
-                                        skin=self.half_skin), tasks)
         self._x_half = x.copy()
         self._h_half = h.copy()
         self._checks = 0

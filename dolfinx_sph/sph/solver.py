@@ -449,7 +449,6 @@ class SPHSolver:
         #: (None otherwise)
         self.source_resultant = None
         self._pairs = None  # the force pass's pairs inside the support (PairRecord)
-        self._cross_pairs = None  # over the pairs across slabs (neighbours.cross)
         self._pairs_list = None  # the neighbour list they were recorded over
         self._scatter = None  # ScatterBuffers of the half passes
         self._dt_kick = 0.0
@@ -580,10 +579,9 @@ class SPHSolver:
         if action == FILTER:
             nb.filter_half(ps.x, ps.h)
         else:
-            slab = None
             if self.reorder:
-                order, slab = cell_sort_order(ps.x, ps.h, ps.n_owned, slabs=True,
-                                              skin=nb.skin_factor * float(ps.h.max()))
+                order = cell_sort_order(ps.x, ps.h, ps.n_owned,
+                                        skin=nb.skin_factor * float(ps.h.max()))
                 ps.permute(order)
                 own = order[: ps.n_owned]
                 self.acc = np.ascontiguousarray(self.acc[own])
@@ -592,7 +590,7 @@ class SPHSolver:
                 self._L = np.ascontiguousarray(self._L[own])
                 self._drho = np.ascontiguousarray(self._drho[own])
                 self.last_permutation = order
-            nb.build(ps.x, ps.h, ps.n_owned, slab=slab)
+            nb.build(ps.x, ps.h, ps.n_owned)
         self.timings["search"] += time.perf_counter() - t0
 
     # --- the three stages -----------------------------------------------------------
@@ -630,16 +628,16 @@ class SPHSolver:
         inv_wdp = self._inv_wdp()
         nb = self.neighbours
         viscous = self.alpha > 0.0 or self.beta > 0.0
-        self._pairs = self._record_for(self._pairs, nb.upper_indices, viscous)
-        if nb.cross is not None:
-            self._cross_pairs = self._record_for(self._cross_pairs, nb.cross_upper[1],
-                                                 viscous)
+        # sized to the unfiltered half list: it serves each filter of it until a rebuild
+        slots = nb.upper_indices.shape[0]
+        if self._pairs is None or not self._pairs.fits(slots, ps.n_owned, viscous):
+            self._pairs = half_pairs.PairRecord(slots, ps.n_owned, viscous, ps.n)
         half_pairs.force_pass(
             self.kernel, dim, ps.n_owned, nb.half_offsets, nb.half_indices,
             ps.x, ps.v, ps.m, ps.rho, ps.h, ps.c, self._P, self._R, ps.e, ps.p,
             self.alpha, self.beta, use_R, nexp, inv_wdp, self.xsph, self.alpha_u,
             self.acc, self._de, self._xsph, buffers=self._scatter_buffers(),
-            record=self._pairs, cross=nb.cross, cross_record=self._cross_pairs)
+            record=self._pairs)
         self._pairs_list = nb.half_indices
         if self.symmetry:
             self._images_old = self._images(ps.x, ps.v)
@@ -919,15 +917,6 @@ class SPHSolver:
             self._images_old = self._images(self._x_old, self._v_old)
         self._old_valid = True
 
-    def _record_for(self, record, upper_indices, viscous):
-        """``record``, or a new one where it does not fit the unfiltered list upper_indices
-        (sized to it: it serves each filter of it until a rebuild)."""
-        ps = self.ps
-        slots = upper_indices.shape[0]
-        if record is None or not record.fits(slots, ps.n_owned, viscous):
-            record = half_pairs.PairRecord(slots, ps.n_owned, viscous, ps.n)
-        return record
-
     def _scatter_buffers(self):
         """The half passes' buffers laid out for the current half list."""
         nb = self.neighbours
@@ -947,8 +936,7 @@ class SPHSolver:
             self._x_old, ps.v, self._v_old, ps.m, ps.rho, ps.h, ps.c, self._P, self._R, ps.p,
             True, self.has_strength, self.alpha, self.beta, use_R, nexp, inv_wdp,
             self._work, self._work_dev, self._L, self._drho, self._volume_rate,
-            buffers=self._scatter_buffers(), record=record, cross=nb.cross,
-            cross_record=self._cross_pairs)
+            buffers=self._scatter_buffers(), record=record)
         self._pairs_list = None
 
     def _source_material_pass(self, s, inv_wdp):
