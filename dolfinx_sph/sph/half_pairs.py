@@ -52,13 +52,13 @@ class PairRecord:
     positions skips the skin, the kernel and the viscosity.
 
     The neighbours are int32 (:data:`.neighbours.PAIR_INDEX`): the record is written and
-    read once a step and streams through the caches. With 20 bytes a pair instead of 24,
+    read once a step. With 20 bytes a pair instead of 24,
     a step was 3-6 % faster in one in-process A/B, 1-2 % in another with the half list
     int32 too (rings, 1e5 block; one and two threads; docs/sph.md, 2026-12-25).
     The force pass writes it past the caches (:func:`dolfinx_sph._jit.stream_store`): it
     then evicts no particle rows and costs no reads. In-process A/B, median ratios of the
     step streamed / cached: 0.93-0.97 for the rings and the 1e4 and 1e5 blocks, 0.95 for
-    the 1e6 block on one and on two threads (docs/sph.md, 2026-12-25, 12:00-12:30).
+    the 1e6 block on one and on two threads (docs/sph.md, 2026-12-25, 11:20-13:15).
 
     Args:
         n_slots: length of the list's ``indices`` (or more: a list filtered from a longer
