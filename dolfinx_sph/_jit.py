@@ -58,6 +58,15 @@ def _stack_doubles(typingctx, size):
 _fixed_uuid(_stack_doubles, f"{__name__}._stack_doubles")
 
 
+def _item_pointer(context, builder, signature, args):
+    """In an intrinsic's codegen: the pointer to ``array[index]``, its first two
+    arguments."""
+    array_type = signature.args[0]
+    array = context.make_array(array_type)(context, builder, args[0])
+    where = context.cast(builder, args[1], signature.args[1], nbtypes.intp)
+    return cgutils.get_item_pointer(context, builder, array_type, array, [where])
+
+
 @intrinsic
 def claim(typingctx, counter, index):
     """Add one to ``counter[index]`` (int64) atomically and return the value before it.
@@ -72,10 +81,7 @@ def claim(typingctx, counter, index):
         return None
 
     def codegen(context, builder, signature, args):
-        array_type = signature.args[0]
-        array = context.make_array(array_type)(context, builder, args[0])
-        where = context.cast(builder, args[1], signature.args[1], nbtypes.intp)
-        pointer = cgutils.get_item_pointer(context, builder, array_type, array, [where])
+        pointer = _item_pointer(context, builder, signature, args)
         one = context.get_constant(nbtypes.int64, 1)
         return builder.atomic_rmw("add", pointer, one, "monotonic")
     return nbtypes.int64(counter, index), codegen
@@ -98,11 +104,8 @@ def stream_store(typingctx, array, index, value):
         return None
 
     def codegen(context, builder, signature, args):
-        array_type = signature.args[0]
-        ary = context.make_array(array_type)(context, builder, args[0])
-        where = context.cast(builder, args[1], signature.args[1], nbtypes.intp)
-        pointer = cgutils.get_item_pointer(context, builder, array_type, ary, [where])
-        item = context.cast(builder, args[2], signature.args[2], array_type.dtype)
+        pointer = _item_pointer(context, builder, signature, args)
+        item = context.cast(builder, args[2], signature.args[2], signature.args[0].dtype)
         store = builder.store(item, pointer)
         store.set_metadata("nontemporal", builder.module.add_metadata(
             [context.get_constant(nbtypes.int32, 1)]))
